@@ -3,7 +3,13 @@
 - raw python-can round trips: a bare echo thread answers each frame (the stack's limit);
 - lockstep ``exchange`` with the rig and logging (and without logging, to price the log);
 - pipelined ``stream`` of an open-loop table with logging;
-- realtime mode at given rates: tick-interval jitter p50/p99/max and overruns.
+- plant-only simulation: the rig's plant stepped alone, no bus, no node;
+- MCAP logging: samples shaped like the runner's written to a finished run log;
+- realtime mode at given rates: tick-interval jitter p50/p99/max and overruns, beside how
+  late a bare timed wait of the same rate wakes on this machine (`timer_floor`).
+
+An overrun is the standard one: a tick whose command was not there by its deadline. The node
+counts it (`RigNode.overruns`): a DAC frame that arrives after the tick it addresses was taken.
 """
 
 from __future__ import annotations
@@ -14,7 +20,7 @@ import time
 from collections.abc import Callable
 from contextlib import contextmanager, nullcontext
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any, Iterator, NamedTuple
 
 import can
 import numpy as np
@@ -23,7 +29,7 @@ import drivers
 from bench.procedures.base import CyclePlan
 from bench.procedures.play import Play
 from bench.runner import RunOptions, Runner, jitter_us
-from bench.session import EMBEDDED, embedded_url, open_rig
+from bench.session import EMBEDDED, embedded_url, open_rig, resolve_profile
 from logs.writer import RunLog
 
 Progress = Callable[[str], None]
@@ -107,7 +113,8 @@ def _timed_run(session: Any, procedure: Any, log: RunLog | None, window: int = 8
     result = runner.run()
     elapsed = time.perf_counter() - t0
     if result["verdict"] != "ok":
-        raise drivers.RigFault(f"perf run ended {result['verdict']}: {result.get('faults')}")
+        raise drivers.RigFault(f"perf run ended {result['verdict']} (stopped by {result.get('stopped_by')}): "
+                               f"faults {result.get('faults')}, link {result['link']}")
     return result["ticks"] / elapsed
 
 
@@ -125,16 +132,90 @@ def stream_hz(transport: str, n: int, log_dir: Path | None, embedded: bool, rig:
         return _timed_run(session, Play(table, cycles=1), log, window)
 
 
+def plant_steps_hz(rig: str, n: int) -> float:
+    """Sample intervals per second the rig's plant simulates alone, commanded with the stream's ripple.
+
+    The plant is the embedded rig's own (`bench.session` is the one place that builds rigs),
+    stepped from this thread while the lockstep clock waits: no DAC frame is sent, so the
+    node never steps it meanwhile.
+    """
+    with open_rig(rig) as session:
+        profile, plant = session.profile, session.node.plant
+        rows = np.tile(profile.safe_codes, (64, 1))
+        for j, (dac, _) in enumerate(profile.axes):
+            rows[:, dac.index] = _axis_base(profile)[j] + np.arange(64)
+        interval = session.iface.interval_s
+        t0 = time.perf_counter()
+        for i in range(n):
+            plant.step(rows[i % 64], interval)
+        return n / (time.perf_counter() - t0)
+
+
+def log_samples_hz(directory: Path, rig: str, n: int) -> float:
+    """Samples per second written to a finished MCAP run log, each shaped like the runner's."""
+    profile = resolve_profile(rig)
+    axes, adcs = len(profile.axes), len(profile.adcs)
+    interval, ref = profile.sample_interval_s, profile.ref_code
+    log = RunLog(directory / "logging.mcap", run={"procedure": "perf", "rig": rig, "measurement": "logging"})
+    t0 = time.perf_counter()
+    try:
+        for i in range(n):
+            codes = [2048 + i % 64] * adcs
+            log.sample({"cycle": 0, "tick": i, "t": i * interval, "command": [2048 + i % 64] * axes,
+                        "response": codes[:axes], "adc": codes, "ref": ref})
+    finally:
+        log.close(result={"verdict": "ok"})
+    return n / (time.perf_counter() - t0)
+
+
+class _Arrival(NamedTuple):
+    """What `jitter_us` reads of a scan: when it arrived (``time.perf_counter()``, s)."""
+
+    received: float
+
+
 def realtime(transport: str, rate_hz: float, seconds: float, embedded: bool, rig: str = "demo") -> dict[str, float]:
-    """Realtime mode at ``rate_hz`` for ``seconds``: jitter (µs) and overruns (% of ticks)."""
+    """Realtime mode at ``rate_hz`` for ``seconds``: jitter (µs) and overruns (% of ticks).
+
+    Only each scan's arrival time is kept, in a preallocated array: ten thousand scans held
+    in a list are enough new objects to set off a full garbage collection inside the loop
+    (28 ms on this machine, one overrun per tick it lasts), a cost of the measurement and
+    not of the bench, whose runner keeps one cycle's scans.
+    """
     with open_rig(rig, transport, mode="realtime", interval_s=1.0 / rate_hz, embedded=embedded) as session:
         n = max(3, int(rate_hz * seconds))
         codes = session.profile.safe_codes.tolist()
-        scans = [session.iface.exchange(codes) for _ in range(n)]
+        exchange = session.iface.exchange
+        stamps = np.empty(n)
+        for i in range(n):
+            stamps[i] = exchange(codes).received
         overruns = session.node.overruns if session.node is not None else _heartbeat_overruns(session.iface)
-        stats = jitter_us(scans, session.iface.interval_s)
+        stats = jitter_us([_Arrival(t) for t in stamps.tolist()], session.iface.interval_s)
     return {"p50_us": stats["jitter_p50_us"], "p99_us": stats["jitter_p99_us"], "max_us": stats["jitter_max_us"],
             "ticks": n, "overruns": overruns, "overrun_pct": round(100.0 * overruns / n, 3)}
+
+
+def timer_floor(rate_hz: float, seconds: float) -> dict[str, float]:
+    """How late a bare timed wait wakes at ``rate_hz``: the machine's own floor under `realtime`.
+
+    One thread, nothing else running in the process, waiting for each deadline the way the
+    rig node does (a lock acquire with a timeout). A wake-up later than one interval is a
+    tick even an empty loop would have missed (``timer_missed_pct``).
+    """
+    n = max(3, int(rate_hz * seconds))
+    interval = 1.0 / rate_hz
+    late = np.empty(n)
+    never = threading.Lock()
+    never.acquire()  # held, so every acquire below waits out its timeout
+    deadline = time.perf_counter()
+    for i in range(n):
+        deadline += interval
+        wait = deadline - time.perf_counter()
+        if wait > 0:
+            never.acquire(timeout=wait)
+        late[i] = time.perf_counter() - deadline
+    return {"timer_p99_us": round(float(np.percentile(late, 99)) * 1e6, 1),
+            "timer_missed_pct": round(100.0 * float(np.mean(late > interval)), 3)}
 
 
 def _heartbeat_overruns(iface: drivers.CanInterface) -> int:
@@ -142,8 +223,12 @@ def _heartbeat_overruns(iface: drivers.CanInterface) -> int:
     return iface.heartbeat.overruns if iface.heartbeat else 0
 
 
+RATES_HZ = (500.0, 1000.0, 2000.0)
+"""Default realtime rates (SPEC §11)."""
+
+
 def run_all(transport: str = EMBEDDED, ticks: int = 20000, realtime_s: float = 10.0,
-            rates: tuple[float, ...] = (1000.0, 2000.0), rig_process: Any = None, repeats: int = 3,
+            rates: tuple[float, ...] = RATES_HZ, rig_process: Any = None, repeats: int = 3,
             progress: Progress | None = None, embedded: bool | None = None, rig: str = "demo") -> dict[str, Any]:
     """Every measurement of SPEC §11 on one transport; ``rig_process()`` serves the rig when remote.
 
@@ -165,7 +250,7 @@ def run_all(transport: str = EMBEDDED, ticks: int = 20000, realtime_s: float = 1
     say = progress or (lambda _: None)
     embedded = rig_process is None if embedded is None else embedded
     runs: dict[str, list[float]] = {"raw_roundtrip_hz": [], "lockstep_nolog_hz": [], "lockstep_hz": [],
-                                    "stream_hz": []}
+                                    "stream_hz": [], "plant_steps_hz": [], "log_samples_hz": []}
     out: dict[str, Any] = {"transport": transport, "rig": rig, "ticks": ticks, "repeats": repeats}
     with tempfile.TemporaryDirectory(prefix="bench-perf-") as tmp:
         for r in range(repeats):
@@ -176,13 +261,20 @@ def run_all(transport: str = EMBEDDED, ticks: int = 20000, realtime_s: float = 1
                 runs["lockstep_nolog_hz"].append(lockstep_hz(transport, ticks, None, embedded, rig))
                 runs["lockstep_hz"].append(lockstep_hz(transport, ticks, Path(tmp), embedded, rig))
                 runs["stream_hz"].append(stream_hz(transport, ticks, Path(tmp), embedded, rig))
+            say("plant-only simulation, MCAP logging")
+            runs["plant_steps_hz"].append(plant_steps_hz(rig, ticks))
+            runs["log_samples_hz"].append(log_samples_hz(Path(tmp), rig, ticks))
         with rig_process() if rig_process else nullcontext():
             out["realtime"] = {}
             for rate in rates:
                 say(f"realtime {rate:g} Hz for {realtime_s:g} s")
                 out["realtime"][f"{rate:g}"] = realtime(transport, rate, realtime_s, embedded, rig)
+                out["realtime"][f"{rate:g}"].update(timer_floor(rate, realtime_s))
     for key, values in runs.items():
         out[key] = round(float(np.median(values)), 1)
+    # Each repetition too: the raw rate is bimodal (two threads on one core or on two), and a
+    # median hides which mode a run was in.
+    out["runs"] = {key: [round(v, 1) for v in values] for key, values in runs.items()}
     raw = out["raw_roundtrip_hz"]
     out["lockstep_vs_raw"] = round(out["lockstep_hz"] / raw, 3)
     out["stream_vs_raw"] = round(out["stream_hz"] / raw, 3)

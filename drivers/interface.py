@@ -54,6 +54,9 @@ def check_codes(codes: Sequence[int], what: str = "dac codes") -> tuple[int, int
         raise BadValue(what, list(codes), f"at most {DAC_CHANNELS} codes")
     out = []
     for i, c in enumerate(codes):
+        if type(c) is int and CODE_MIN <= c <= CODE_MAX:  # the common case, checked first (every tick)
+            out.append(c)
+            continue
         if (isinstance(c, bool) or not isinstance(c, (int, float, np.integer, np.floating))
                 or not float(c).is_integer() or not CODE_MIN <= c <= CODE_MAX):
             raise BadValue(f"{what}[{i}]", c, f"an integer code {CODE_MIN}..{CODE_MAX}")
@@ -321,8 +324,7 @@ class CanInterface(InterfaceBase):
             # waiting then, not only when the scan's own timeout runs out, so it is found within
             # 0.5 s (SPEC §3.4). Only on silence: heartbeats queued while nobody read the bus (a
             # paused run) are dispatched first and refresh the age.
-            self._pump(deadline, until=lambda: tick in self._ready or bool(self._faults),
-                       give_up=lambda: self.heartbeat_age() > HEARTBEAT_DEAD_S)
+            self._wait_scan(tick, deadline)
             if self._faults:
                 self._ready.pop(tick, None)
                 raise self._faults.popleft()
@@ -344,23 +346,35 @@ class CanInterface(InterfaceBase):
                 resend()
         raise LinkTimeout(f"scan of tick {tick}", self.timeout_s * 3)
 
-    def _pump(self, deadline: float, until=None, give_up=None) -> bool:
-        """Dispatch frames until ``until()`` holds (True) or the deadline passes (False).
+    def _wait_scan(self, tick: int, deadline: float) -> None:
+        """Dispatch frames until the scan of ``tick`` is ready, a fault is queued, the deadline
+        passes, or the bus stays silent for ``_SUPERVISE_S`` with the heartbeat too old.
 
-        With ``give_up``, each wait for a frame lasts at most ``_SUPERVISE_S``, and when the bus
-        stays silent that long ``give_up()`` is asked whether to stop early (False).
+        `_pump` with its two conditions written inline: this loop runs for every frame of every
+        tick, where two closures and their calls were a measurable part of a pipelined tick.
         """
+        ready, faults, recv, dispatch = self._ready, self._faults, self.bus.recv, self._dispatch
+        while tick not in ready and not faults:
+            remaining = deadline - time.perf_counter()
+            if remaining <= 0:
+                return
+            msg = recv(timeout=min(remaining, _SUPERVISE_S))
+            if msg is not None:
+                dispatch(msg)
+            elif self.heartbeat_age() > HEARTBEAT_DEAD_S:
+                return
+
+    def _pump(self, deadline: float, until=None) -> bool:
+        """Dispatch frames until ``until()`` holds (True) or the deadline passes (False)."""
         while True:
             if until is not None and until():
                 return True
             remaining = deadline - time.perf_counter()
             if remaining <= 0:
                 return until is None
-            msg = self.bus.recv(timeout=remaining if give_up is None else min(remaining, _SUPERVISE_S))
+            msg = self.bus.recv(timeout=remaining)
             if msg is not None:
                 self._dispatch(msg)
-            elif give_up is not None and give_up():
-                return False
 
     def _dispatch(self, msg: can.Message) -> None:
         if msg.is_error_frame:
@@ -404,14 +418,15 @@ class CanInterface(InterfaceBase):
             self._faults.append(FrameLost("lost", self._expect, tick, f"{lost} scan(s) missing"))
             self._blocks = [None] * len(self._blocks)
             self._expect = tick
-        if self._blocks[block] is not None:
+        blocks = self._blocks
+        if blocks[block] is not None:
             self.counters.duplicate += 1
             return
-        self._blocks[block] = codes
-        if any(b is None for b in self._blocks):
+        blocks[block] = codes
+        if None in blocks:
             return
-        raw = tuple(c for b in self._blocks for c in b)[:len(self._slots)]
-        self._blocks = [None] * len(self._blocks)
+        raw = (codes if len(blocks) == 1 else sum(blocks, ()))[:len(self._slots)]
+        self._blocks = [None] * len(blocks)
         self._recent.append(tick)
         self._expect = tick + 1
         self._deliver(tick, raw)

@@ -15,8 +15,12 @@ from virtual_rig.profiles import load_profile
 
 codes12 = st.integers(0, 4095)
 ticks = st.integers(0, 0xFFFF)
+# No per-example deadline: the first example parses the DBC, which on a loaded 2-core machine
+# took longer than hypothesis's default 200 ms (a flaky DeadlineExceeded, not a slow codec).
+no_deadline = settings(deadline=None)
 
 
+@no_deadline
 @given(tick=ticks, c=st.tuples(codes12, codes12, codes12, codes12))
 def test_dac_frame_matches_cantools(tick, c):
     msg = frames.database().get_message_by_name("DacUpdate")
@@ -26,6 +30,7 @@ def test_dac_frame_matches_cantools(tick, c):
     assert frames.unpack_codes(bytes(theirs)) == (tick, c)
 
 
+@no_deadline
 @given(block=st.integers(0, 7), tick=ticks, c=st.tuples(codes12, codes12, codes12, codes12),
        node=st.integers(1, 15))
 def test_adc_block_matches_cantools(block, tick, c, node):

@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import copy
+import time
+
+import can
 import numpy as np
 import pytest
 
@@ -9,6 +13,7 @@ import drivers
 from bench.session import open_rig
 from drivers.errors import BadValue, BenchError, FrameLost, MuxSlip, ProfileError, RigFault
 from drivers.frames import NodeState
+from drivers.transports.virtual import CopyingVirtualBus
 from virtual_rig import profiles
 from virtual_rig.profiles import load_profile
 
@@ -194,10 +199,83 @@ def test_bad_stream_tables_are_refused_before_anything_is_sent(table, what):
 def test_a_bench_that_stops_reading_for_a_while_does_not_take_the_node_for_dead():
     """A paused run reads nothing for longer than the heartbeat limit; the node's heartbeats
     queue up meanwhile, and the next exchange must dispatch them rather than report node loss."""
-    import time
-
     with open_rig("demo") as rig:
         rig.iface.exchange([2048, 2048])
         time.sleep(0.8)  # the scenario itself (an operator's pause), not a synchronisation
         assert rig.iface.exchange([2100, 2000]).tick == 2
         assert rig.iface.counters.timeouts == 0
+
+
+# --- the embedded transport's bus against python-can's own VirtualBus ------------------------
+
+FRAMES = [
+    can.Message(arbitration_id=0x201, data=bytes(range(8)), is_extended_id=False),
+    can.Message(arbitration_id=0x1ABCDEF0, data=b"\x01\x02\x03", is_extended_id=True),
+    can.Message(arbitration_id=0x181, is_remote_frame=True, dlc=4, is_extended_id=False),
+    can.Message(arbitration_id=0, is_error_frame=True, data=b"", is_extended_id=False),
+    can.Message(arbitration_id=0x311, data=bytes(range(64)), is_fd=True, bitrate_switch=True,
+                error_state_indicator=True, is_extended_id=False),
+    can.Message(arbitration_id=0x312, data=b"\xff" * 5, dlc=8, is_extended_id=False),  # dlc beyond the data
+]
+FIELDS = [f for f in can.Message.__slots__ if f not in ("__weakref__", "timestamp")]
+BUSES = {"stock": lambda ch, **kw: can.Bus(interface="virtual", channel=ch, **kw), "copying": CopyingVirtualBus}
+
+
+@pytest.mark.parametrize("sender", BUSES)
+@pytest.mark.parametrize("frame", FRAMES, ids=lambda m: f"{m.arbitration_id:#x}")
+def test_copying_bus_delivers_what_python_cans_virtual_bus_delivers(sender, frame):
+    """Each kind of frame, sent by either bus, reaches a stock and a copying receiver with every
+    field as python-can's deepcopy would give it, in a payload object of its own."""
+    channel = f"copy-equiv-{sender}"
+    tx = BUSES[sender](channel)
+    receivers = {name: make(channel) for name, make in BUSES.items()}
+    try:
+        tx.send(frame)
+        got = {name: bus.recv(1.0) for name, bus in receivers.items()}
+        reference = copy.deepcopy(frame)  # what VirtualBus.send starts from
+        reference.channel, reference.is_rx = channel, True
+        for name, msg in got.items():
+            assert msg is not None, f"{name} receiver heard nothing"
+            assert {f: getattr(msg, f) for f in FIELDS} == {f: getattr(reference, f) for f in FIELDS}, name
+            assert type(msg.data) is bytearray and msg.timestamp > frame.timestamp == 0.0  # stamped on sending
+            assert msg.data is not frame.data
+        assert got["stock"].data is not got["copying"].data
+        if frame.data:
+            frame_data = bytes(frame.data)
+            frame.data[0] ^= 0xFF  # the sender reuses its message: nobody else must see that
+            try:
+                assert all(bytes(m.data) == frame_data for m in got.values())
+            finally:
+                frame.data[0] ^= 0xFF
+    finally:
+        for bus in (tx, *receivers.values()):
+            bus.shutdown()
+    assert channel not in can.interfaces.virtual.channels
+
+
+def test_copying_bus_keeps_virtual_bus_options():
+    """Own messages, preserved timestamps and a bounded queue behave as on python-can's bus."""
+    frame = can.Message(timestamp=12.5, arbitration_id=0x201, data=bytes(8), is_extended_id=False)
+    own = CopyingVirtualBus("copy-options", receive_own_messages=True, preserve_timestamps=True)
+    small = CopyingVirtualBus("copy-options", rx_queue_size=1)
+    try:
+        own.send(frame, timeout=0.01)
+        echo = own.recv(1.0)
+        assert echo.timestamp == 12.5 and echo.is_rx is False and echo.data == frame.data
+        assert small.recv(1.0).is_rx is True
+        own.send(frame, timeout=0.01)
+        with pytest.raises(can.CanOperationError):
+            own.send(frame, timeout=0.01)  # ``small`` holds one frame and nobody reads it
+    finally:
+        own.shutdown()
+        small.shutdown()
+    with pytest.raises(can.CanOperationError):
+        own.send(frame)
+
+
+def test_the_embedded_transport_is_the_copying_bus():
+    bus = drivers.open_bus("virtual:copy-transport")
+    try:
+        assert isinstance(bus, CopyingVirtualBus) and isinstance(bus, can.BusABC)
+    finally:
+        bus.shutdown()

@@ -7,7 +7,10 @@ import json
 import numpy as np
 
 from bench.cli import main
+from bench.cli.perf import format_table
+from bench.perf import log_samples_hz
 from bench.session import open_rig
+from logs.reader import RunReader
 
 
 def test_bench_lockstep_exchange(benchmark):
@@ -24,17 +27,31 @@ def test_bench_pipelined_stream_of_1000_ticks(benchmark):
 
 
 def test_perf_json_contract(capsys):
-    code = main(["perf", "--ticks", "200", "--realtime-seconds", "0.2", "--rates", "500,1000", "--repeats", "1", "--json"])
+    code = main(["perf", "--ticks", "200", "--realtime-seconds", "0.2", "--repeats", "1", "--json"])
     out, err = capsys.readouterr()
     assert code == 0, err
     figures = json.loads(out)
-    for key in ("raw_roundtrip_hz", "lockstep_hz", "stream_hz", "lockstep_nolog_hz"):
+    for key in ("raw_roundtrip_hz", "lockstep_hz", "stream_hz", "lockstep_nolog_hz", "plant_steps_hz",
+                "log_samples_hz"):
         assert figures[key] > 0
-    assert set(figures["realtime"]) == {"500", "1000"}
+    assert set(figures["realtime"]) == {"500", "1000", "2000"}  # SPEC §11's rates by default
+    assert len(figures["runs"]["raw_roundtrip_hz"]) == 1  # each repetition, beside the median
     for rate in figures["realtime"].values():
-        assert {"p50_us", "p99_us", "max_us", "overrun_pct"} <= set(rate)
+        assert {"p50_us", "p99_us", "max_us", "overrun_pct", "timer_p99_us", "timer_missed_pct"} <= set(rate)
         assert rate["p50_us"] <= rate["p99_us"] <= rate["max_us"]
-        assert 0 <= rate["overrun_pct"] <= 100
+        assert 0 <= rate["overrun_pct"] <= 100 and 0 <= rate["timer_missed_pct"] <= 100
+    table = format_table(figures)
+    for row in ("plant-only simulation", "MCAP logging", "500 Hz", "2000 Hz"):
+        assert row in table
+
+
+def test_logging_rate_counts_samples_in_a_finished_log(tmp_path):
+    """The MCAP figure is samples that are really in the file, readable after close."""
+    assert log_samples_hz(tmp_path, "robot", 300) > 0
+    with RunReader(tmp_path / "logging.mcap") as log:
+        samples = log.samples()
+        assert len(samples["tick"]) == 300 and samples["adc"].shape == (300, 3)
+        assert log.result == {"verdict": "ok"}
 
 
 def test_perf_over_gpib_reports_can_beside_it(capsys):

@@ -47,6 +47,7 @@ class RigNode:
     def __init__(self, bus: can.BusABC, profile: RigProfile, plant: Plant, node: int = 1, seed: int = 0,
                  faults: Iterable[str] = ()) -> None:
         self.bus, self.profile, self.plant, self.ids = bus, profile, plant, NodeIds(node)
+        self._adc_base, self._dac_id = self.ids.adc_base, self.ids.dac  # looked up on every tick
         self.state = NodeState.IDLE
         self.mode = ClockMode.LOCKSTEP
         self.interval_s = profile.sample_interval_s
@@ -143,7 +144,7 @@ class RigNode:
         if msg.is_error_frame:
             return
         try:
-            if msg.arbitration_id == self.ids.dac:
+            if msg.arbitration_id == self._dac_id:
                 self._on_dac(*frames.unpack_codes(msg.data))
             elif msg.arbitration_id == self.ids.command:
                 self._on_command(frames.decode(msg.arbitration_id, msg.data, self.ids.node)[1])
@@ -212,10 +213,11 @@ class RigNode:
         if self._slipped:  # each slot reads the next slot's input
             slots = slots[1:] + slots[:1]
             self._corrupted["mux-slip"].append(self.tick)
-        analog, gain = self._analog, self._gain
-        ref, gnd = self.profile.ref_code, self.profile.gnd_code
-        values = [ref if ch == MUX_REF else gnd if ch == MUX_GND else analog[ch] for ch in slots]
-        return [min(CODE_MAX, max(CODE_MIN, round(v * gain))) for v in values]
+        # As Python floats: rounding numpy scalars one by one costs several times more.
+        inputs = self._analog.tolist()
+        inputs[MUX_GND], inputs[MUX_REF] = self.profile.gnd_code, self.profile.ref_code
+        gain = self._gain
+        return [min(CODE_MAX, max(CODE_MIN, round(inputs[ch] * gain))) for ch in slots]
 
     def _send_scan(self) -> None:
         if self._fires("stop"):
@@ -226,10 +228,10 @@ class RigNode:
             self._send_error_frame()
         codes = self._convert()
         codes += [0] * (-len(codes) % frames.SLOTS_PER_BLOCK)
-        base, tick = self.ids.adc_base, self.tick
-        blocks = [can.Message(arbitration_id=base | b, data=frames.pack_codes(tick, codes[4 * b:4 * b + 4]),
+        base, tick, pack = self._adc_base, self.tick, frames.pack_codes
+        blocks = [can.Message(arbitration_id=base | b, data=pack(tick, codes[i:i + frames.SLOTS_PER_BLOCK]),
                               is_extended_id=False)
-                  for b in range(len(codes) // frames.SLOTS_PER_BLOCK)]
+                  for b, i in enumerate(range(0, len(codes), frames.SLOTS_PER_BLOCK))]
         if self._triggers:
             blocks = self._frame_faults(blocks)
         for msg in blocks:

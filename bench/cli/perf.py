@@ -19,7 +19,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--ticks", type=int, default=20000, help="ticks per throughput measurement (default 20000)")
     p.add_argument("--realtime-seconds", type=float, default=10.0, help="seconds per realtime rate (default 10)")
     p.add_argument("--rates", default=None,
-                   help="realtime rates, Hz, comma-separated (default 1000,2000; 100,200 over gpib)")
+                   help="realtime rates, Hz, comma-separated (default 500,1000,2000; 100,200 over gpib)")
     p.add_argument("--repeats", type=int, default=3, help="interleaved repetitions, median kept (default 3)")
     p.add_argument("--in-process", action="store_true",
                    help="serve the rig from a thread of this process even on a cross-process transport")
@@ -44,7 +44,7 @@ def _perf(args: argparse.Namespace) -> int:
         return 0
     scheme, _ = split_url(args.transport)
     gpib = scheme == "gpib"
-    rates_text = args.rates or ("100,200" if gpib else "1000,2000")
+    rates_text = args.rates or ("100,200" if gpib else ",".join(f"{r:g}" for r in perf.RATES_HZ))
     try:
         rates = tuple(float(r) for r in rates_text.split(","))
     except ValueError:
@@ -74,15 +74,20 @@ def _perf(args: argparse.Namespace) -> int:
 def format_table(f: dict) -> str:
     """The figures as a plain-text table."""
     lines = [f"transport {f['transport']}, rig {f['rig']}, {f['ticks']} ticks per measurement, median of {f['repeats']}",
-             f"{'raw link round trips':<40}{f['raw_roundtrip_hz']:>12.0f} /s",
+             f"{'raw link round trips':<40}{f['raw_roundtrip_hz']:>12.0f} /s   runs "
+             + ", ".join(f"{v:.0f}" for v in f["runs"]["raw_roundtrip_hz"]),
              *([f"{'raw python-can round trips (virtual)':<40}{f['can_raw_roundtrip_hz']:>12.0f} /s"]
                if "can_raw_roundtrip_hz" in f else []),
              f"{'lockstep exchange, no logging':<40}{f['lockstep_nolog_hz']:>12.0f} /s",
              f"{'lockstep exchange, with logging':<40}{f['lockstep_hz']:>12.0f} /s   {f['lockstep_vs_raw']:.2f} × raw",
              f"{'pipelined stream, with logging':<40}{f['stream_hz']:>12.0f} /s   {f['stream_vs_raw']:.2f} × raw",
              f"{'cost of logging (lockstep)':<40}{f['logging_cost_pct']:>12.1f} %",
-             f"{'realtime':<12}{'p50 µs':>10}{'p99 µs':>10}{'max µs':>10}{'overruns':>10}{'%':>8}"]
+             f"{'plant-only simulation':<40}{f['plant_steps_hz']:>12.0f} intervals/s",
+             f"{'MCAP logging':<40}{f['log_samples_hz']:>12.0f} samples/s",
+             f"{'realtime':<12}{'p50 µs':>10}{'p99 µs':>10}{'max µs':>10}{'overruns':>10}{'%':>8}"
+             f"   bare timer: {'p99 µs':>8}{'missed %':>10}"]
     for rate, r in f["realtime"].items():
         lines.append(f"{rate + ' Hz':<12}{r['p50_us']:>10.1f}{r['p99_us']:>10.1f}{r['max_us']:>10.1f}"
-                     f"{r['overruns']:>10}{r['overrun_pct']:>8.3f}")
+                     f"{r['overruns']:>10}{r['overrun_pct']:>8.3f}"
+                     f"{'':15}{r['timer_p99_us']:>8.1f}{r['timer_missed_pct']:>10.3f}")
     return "\n".join(lines)
