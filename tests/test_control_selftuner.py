@@ -15,7 +15,8 @@ import numpy as np
 import pytest
 import scipy.signal
 
-from bench.control import Event, SelfTuner, SelfTunerConfig, desired_poles, reference_waveform, step_figures
+from bench.control import (Event, PerformanceMonitor, SelfTuner, SelfTunerConfig, desired_poles, reference_waveform,
+                           step_figures)
 from drivers.errors import BadValue
 
 FS = 200.0
@@ -36,7 +37,8 @@ def _square(samples):
     return reference_waveform("square", samples, fs=FS, amplitude=10.0, hz=4.0)  # ±10 µm, 4 Hz
 
 
-def _run(tuner, r, plants, noise=0.0, seed=0, change_at=None):
+def _run(tuner, r, plants, noise=0.0, seed=0, change_at=None, actuator=None):
+    """Close the loop; ``actuator`` is what the plant makes of the tuner's u (None: u itself)."""
     rng = np.random.default_rng(seed)
     (A, B, C), x = plants[0], np.zeros(plants[0][0].shape[0])
     ys, us, ticks = [], [], []
@@ -45,7 +47,7 @@ def _run(tuner, r, plants, noise=0.0, seed=0, change_at=None):
             A, B, C = plants[1]
         y = float(C @ x) + noise * rng.normal()
         tick = tuner.step(float(rk), y)
-        x = A @ x + B * tick.u
+        x = A @ x + B * (tick.u if actuator is None else actuator(tick.u))
         ys.append(y), us.append(tick.u), ticks.append(tick)
     return np.array(ys), np.array(us), ticks
 
@@ -120,6 +122,46 @@ def test_usable_model_within_100_samples_with_measurement_noise():
     assert abs(np.mean(np.sign(r[ends]) * (settled - r[ends]))) < 0.05  # µm; noise 0.05 µm rms
 
 
+def test_the_estimator_regresses_on_the_control_as_the_actuator_applied_it():
+    """A 12-bit DAC rounds u to 4.9 µm codes: told so, the tuner's regressor is exact and the
+    noise-free loop identifies the plant; not told, half a code of input error biases B."""
+    quantum = 1e4 / 2048
+    dac = lambda u: quantum * round(u / quantum)  # noqa: E731 - the actuator under test
+    plant, b_true, a_true = _mill()
+    r = _square(800)
+    told = SelfTuner(actuator=dac)
+    _, u, _ = _run(told, r, [plant])
+    blind = SelfTuner()
+    _run(blind, r, [plant], actuator=dac)
+    np.testing.assert_allclose(u / quantum, np.round(u / quantum), atol=1e-9)  # what the tuner says it applied
+    truth = np.r_[a_true, b_true]
+    told_error = np.linalg.norm(told.rls.theta - truth)
+    blind_error = np.linalg.norm(blind.rls.theta - truth)
+    # Told: as exact as without a DAC at all (what is left is the p0 prior); not told: ‖Δθ‖ ≈ 0.74.
+    assert told_error < 2e-3 and blind_error > 0.5
+
+
+def test_the_monitor_judges_what_a_refit_would_explain_not_the_noise_level():
+    rng = np.random.default_rng(11)
+    n, window = 10, 200
+    phis, noise = rng.normal(size=(1000, n)), rng.normal(size=1000)
+    offset = rng.normal(size=n)
+    offset /= np.linalg.norm(offset)  # a model error as large as the noise (φ has unit variance)
+    shares = {}
+    for level in (1e-3, 1e3):
+        for name, delta in (("right", np.zeros(n)), ("wrong", offset * level)):
+            monitor = PerformanceMonitor(n, window)
+            for k, (phi, e) in enumerate(zip(phis, noise * level)):
+                monitor.add(phi, phi @ delta + e)
+                assert monitor.ready == (k + 1 >= window)
+            shares[name, level] = monitor.explained_share()
+        assert shares["right", level] < 0.06  # n / (2·window) = 0.025 for white noise
+        assert 0.4 < shares["wrong", level] < 0.65  # half the error is the model's
+    # Dimensionless: a thousand times the noise, the same share.
+    assert shares["right", 1e3] == pytest.approx(shares["right", 1e-3], rel=1e-9)
+    assert monitor.rms_error == pytest.approx(1e3 * np.sqrt(2), rel=0.2)
+
+
 def test_plant_change_is_detected_and_retuned():
     plant, _, _ = _mill()
     stiff_plant, stiff_b, _ = _mill(kmill=9e8)
@@ -132,12 +174,39 @@ def test_plant_change_is_detected_and_retuned():
     assert any(e is Event.FREEZE and k < 500 for k, e in events)
     restart = [k for k, e in events if e is Event.RESTART]
     assert restart and 500 <= restart[0] < 520
+    (record,) = tuner.restarts
+    assert record.tick == restart[0] and record.explained_share > config.restart_share
+    assert record.rms_error > config.error_floor and ticks[restart[0]].degradation == record.explained_share
+    # The restart keeps θ and scales the covariance up, rather than forgetting what was learnt.
+    k = restart[0]
+    np.testing.assert_array_equal(ticks[k].theta, ticks[k - 1].theta)
+    assert ticks[k].p_trace == pytest.approx(config.restart_inflation * ticks[k - 1].p_trace, rel=1e-9)
     assert any(e is Event.FREEZE and k > restart[0] for k, e in events)
     assert all(ticks[k].frozen for k in range(900, 1000))
     # The estimate frozen at convergence is a little less exact than a free-running one.
     late = slice(800, None)
     np.testing.assert_allclose(y[late], _designed(stiff_b, r)[late], atol=0.05)
     np.testing.assert_allclose(_overshoots(y, r, 800), _overshoots(_designed(stiff_b, r), r, 800), atol=0.1)
+
+
+def test_restart_can_reset_the_covariance_instead():
+    plant, _, _ = _mill()
+    config = SelfTunerConfig(converge_tol=1e-3, error_floor=1e-3, restart_inflation=None)
+    tuner = SelfTuner(config)
+    _, _, ticks = _run(tuner, _square(700), [plant, _mill(kmill=9e8)[0]], change_at=500)
+    (k,) = [t.tick for t in ticks if Event.RESTART in t.events]
+    np.testing.assert_allclose(tuner.rls.P if k == 699 else ticks[k].p_trace, 10 * config.p0)
+
+
+def test_no_restart_without_a_plant_change_in_noise():
+    """Measurement noise makes the prediction error large but not explainable: the monitor stays quiet."""
+    plant, _, _ = _mill()
+    tuner = SelfTuner(SelfTunerConfig(converge_tol=1e-2))
+    _, _, ticks = _run(tuner, _square(3000), [plant], noise=0.5, seed=4)
+    events = [e for t in ticks for e in t.events]
+    assert events.count(Event.CONVERGED) == 1 and Event.RESTART not in events
+    shares = [t.degradation for t in ticks if t.degradation is not None]
+    assert len(shares) > 2000 and max(shares) < 0.2  # restart_share is 0.3
 
 
 def test_frozen_estimator_does_not_move():
@@ -190,7 +259,9 @@ def test_without_excitation_the_controller_stays_off_and_nothing_is_nan():
 
 
 @pytest.mark.parametrize("kwargs", [dict(nk=0), dict(na=0), dict(settle_samples=None), dict(u_min=1.0, u_max=1.0),
-                                    dict(wn=0.0), dict(lam=1.5), dict(converge_tol=-1.0), dict(error_floor=-1.0)])
+                                    dict(wn=0.0), dict(lam=1.5), dict(converge_tol=-1.0), dict(error_floor=-1.0),
+                                    dict(monitor_window=1), dict(restart_share=0.0), dict(restart_share=1.0),
+                                    dict(restart_inflation=0.5)])
 def test_bad_configuration(kwargs):
     with pytest.raises(BadValue):
         SelfTuner(SelfTunerConfig(**kwargs))
@@ -208,3 +279,14 @@ def test_bench_self_tuner_closed_loop_tick(benchmark):
     _run(tuner, r[:300], [plant])
     tick = benchmark(tuner.step, 10.0, 10.0)
     assert tick.closed_loop and not tick.frozen
+
+
+def test_bench_self_tuner_frozen_monitored_tick(benchmark):
+    """A tick once converged: the frozen controller plus the performance monitor's update and share."""
+    plant, _, _ = _mill()
+    # The error floor keeps the benchmark's repeated sample from restarting: the share is still judged.
+    tuner = SelfTuner(SelfTunerConfig(converge_tol=1e-3, error_floor=1e6))
+    _run(tuner, _square(600), [plant])
+    assert tuner.frozen and tuner.monitor is not None and tuner.monitor.ready
+    tick = benchmark(tuner.step, 10.0, 10.0)
+    assert tick.frozen and tick.degradation is not None

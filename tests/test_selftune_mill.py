@@ -5,12 +5,16 @@ disturbances on, the reference quantised to 4.9 µm per DAC code and the positio
 per ADC code. The reference is Groves's ±10 µm, 4 Hz square wave. The design oracle is the
 continuous prototype (ωn = 200 rad/s, ζ = 0.7: 4.6 % overshoot) and its discrete response with
 the plant's sampling zeros, 3.975 % (`tests/test_control_selftuner.py`).
+
+A plant change mid-run is a ``plant-change`` fault; run as a script this module prints the
+multi-seed table of docs/mill-experiments.md (``python tests/test_selftune_mill.py [--full]``).
 """
 
 from __future__ import annotations
 
 import json
 import math
+import sys
 
 import numpy as np
 import pytest
@@ -18,7 +22,7 @@ import pytest
 from bench.cli import main
 from bench.control import SelfTunerConfig, desired_poles
 from bench.procedures.selftune import Selftune, SelftuneSettings
-from bench.runner import Runner, RunOptions
+from bench.runner import Runner
 from bench.session import open_rig
 from drivers.errors import BadValue
 from virtual_rig.profiles import load_profile
@@ -101,26 +105,56 @@ def test_control_limit_and_rate_are_enforced_and_counted():
     assert np.max(np.abs(np.diff(proc.u))) <= 10.0 + quantum
 
 
-def test_a_plant_change_across_a_rig_restart_is_detected_and_the_controller_redesigned():
-    """The mill plant has no live parameter change, so the procedure runs on, across a restart of the
-    rig with the servo-amplifier gain doubled (kgap 25 → 50, modbld's original 50)."""
-    settings = SelftuneSettings(tuner=SelfTunerConfig(converge_tol=1e-2, error_floor=1.5, restart_factor=4.0,
-                                                      freeze_when_converged=False), duration_s=8.0)
-    proc = None
-    for cycles, params in ((8, None), (8, {"kgap": 50.0})):
-        with open_rig("mill", seed=0, plant_params=params) as rig:
-            proc = proc or build(settings, rig)
-            result = Runner(rig, proc, options=RunOptions(max_cycles=cycles)).run()
-        if params is None:
-            assert result["restarts_s"] == [] and result["events"].get("converged") == 1
-            before = proc.tuner.controller
-    assert result["verdict"] == "ok"
-    (restart,) = result["restarts_s"]
-    assert 4.0 <= restart < 4.1  # the change came at 4 s
-    after = proc.tuner.controller
-    assert not np.allclose(after.g, before.g, rtol=0.05)
+JACKETING = SelfTunerConfig(converge_tol=1e-2)
+"""Groves's jacketing on (freeze at convergence, performance monitor, restart); the rest the defaults."""
+CHANGE_TICK = 1000
+"""The plant changes 5 s into the run: switch-on, convergence and freezing are long done."""
+
+
+def run_jacketed(seed: int, change: str | None, duration_s: float = 10.0) -> tuple[Selftune, dict]:
+    """`selftune` with jacketing, lockstep, with a ``plant-change`` fault (e.g. ``kgap=50``) at 5 s or none."""
+    faults = [] if change is None else [f"plant-change:{change},tick={CHANGE_TICK}"]
+    with open_rig("mill", seed=seed, faults=faults) as rig:
+        proc = build(SelftuneSettings(tuner=JACKETING, duration_s=duration_s), rig)
+        return proc, Runner(rig, proc).run()
+
+
+@pytest.mark.parametrize("seed, change", [(1, "kgap=50"), (4, "kgap=50"), (0, "kgap=15")])
+def test_a_plant_change_mid_run_is_detected_and_retuned(seed, change):
+    """The servo-amplifier gain doubled (kgap 25 → 50, modbld's original) or cut (→ 15) at 5 s.
+
+    The mill spring (kmill) is no useful change: the oil column (B·A²/V = 2e10 N/m) is 45 times
+    stiffer, so even a tenfold kmill moves the response by nothing measurable. The tuner before
+    this test (mean-square restart test, P reset to p0·I, the unrounded u in the regressor)
+    re-tuned seed 1 to 133 % overshoot and missed the cut (seed 0) and seed 4's doubling.
+    """
+    proc, result = run_jacketed(seed, change)
+    assert result["restarts_s"], "the plant change was not detected"
+    assert CHANGE_TICK / FS <= result["restarts_s"][0] < CHANGE_TICK / FS + 2.5
+    # After the last re-tune: the designed response again, no steady-state error.
+    assert 0.0 <= result["overshoot_pct"] < 15.0
+    assert abs(result["steady_state_error_um"]) < 1.0
+    restart = result["restarts"][0]
+    assert restart["explained_share"] > JACKETING.restart_share and "re-fit" in restart["why"]
+    assert restart["reconverged_s"] is not None and restart["reconverged_s"] > restart["at_s"]
+    before, *_ = result["segments"]
+    assert before["from_s"] == result["switch_on_s"] == 0.495 and before["to_s"] == restart["at_s"]
+    # The re-tuned estimate with its own controller (Kučera removed no factor): dominant poles at the design.
+    assert result["design_order"] == result["order"][:2]
     poles = np.array([complex(re, im) for re, im in result["closed_loop_poles"]])
     np.testing.assert_allclose(np.sort_complex(poles[:2]), np.sort_complex(DESIGN), atol=1e-9)
+    assert result["peak_u"] <= 100.0 + 2.5  # u_range: ±10 amplitudes, to the nearest 4.9 µm DAC code
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_without_a_plant_change_the_jacketing_never_restarts(seed):
+    proc, result = run_jacketed(seed, None)
+    assert result["restarts_s"] == [] and result["restarts"] == [] and "restart" not in result["events"]
+    assert result["events"]["converged"] == 1 and result["events"]["freeze"] == 1
+    (segment,) = result["segments"]
+    assert 0.0 <= segment["overshoot_pct"] < 15.0 and abs(segment["steady_state_error_um"]) < 1.0
+    # The monitor ran from convergence on, and its figure ends below a restart's.
+    assert proc.tuner.monitor is not None and proc.tuner.monitor.explained_share() < JACKETING.restart_share
 
 
 @pytest.mark.parametrize("change, match", [
@@ -130,6 +164,7 @@ def test_a_plant_change_across_a_rig_restart_is_detected_and_the_controller_rede
     ({"cycle_s": math.nan}, "cycle_s"),
     ({"offset": 2500.0}, "offset"),
     ({"tuner": SelfTunerConfig(fs=100.0)}, "fs"),
+    ({"u_range": 0.0}, "u_range"),
 ])
 def test_bad_settings_are_refused_naming_the_setting(change, match):
     profile = load_profile("mill")
@@ -147,6 +182,7 @@ def test_cli_json_and_model_file(tmp_path, capsys):
     report = json.loads(capsys.readouterr().out)
     assert code == 0 and report["verdict"] == "ok"
     assert {"switch_on_s", "overshoot_pct", "steady_state_error_um", "closed_loop_poles"} <= set(report)
+    assert report["restarts"] == [] and [seg["from_s"] for seg in report["segments"]] == [report["switch_on_s"]]
     assert json.loads(model.read_text())["b"] == report["b"]
     with RunReader(out) as log:
         assert [a.name for a in log.attachments] == ["model.json"]
@@ -157,7 +193,55 @@ def test_cli_json_and_model_file(tmp_path, capsys):
     (["--zeta", "0"], "zeta"),
     (["--reference", "square", "--hz", "7"], "half period"),
     (["--settle-samples", "-1"], "switch-on rule"),
+    (["--restart-share", "1.5"], "restart_share"),
+    (["--restart-inflation", "0.5"], "restart_inflation"),
+    (["--u-range", "-1"], "u_range"),
 ])
 def test_cli_bad_input_exits_2_with_a_clear_message(argv, match, tmp_path, capsys):
     code = main(["run", "selftune", "--rig", "mill", "--quiet", "--out", str(tmp_path / "x.mcap"), *argv])
     assert code == 2 and match in capsys.readouterr().err
+
+
+def _plant_change_table(seeds: range, duration_s: float = 12.0) -> tuple[str, int]:
+    """The multi-seed table of docs/mill-experiments.md and the number of runs that missed a target.
+
+    Before = from 1 s after switch-on to the change; after = from 1 s after the last restart
+    (the procedure's own figures) to the end, or from 1 s after the change in runs without one.
+    Targets: the change detected, no restart without one (or before it), overshoot after in
+    0–15 %, |steady-state error| below 1 µm.
+    """
+    unit = "um"
+    lines = ["| change at 5 s | seed | restarts s | overshoot before % | sse before µm | tracking before µm "
+             "| overshoot after % | sse after µm | tracking after µm | periods after | peak u after µm |",
+             "|" + "---|" * 11]
+    missed = 0
+    for change in (None, "kgap=50", "kgap=15"):
+        for seed in seeds:
+            proc, result = run_jacketed(seed, change, duration_s)
+            before = proc.figures(proc.tuner.switch_on_tick, CHANGE_TICK)
+            after = result if change else proc.figures(CHANGE_TICK, proc.k)
+            restarts = result["restarts_s"]
+            early = [t for t in restarts if t < CHANGE_TICK / FS or change is None]
+            overshoot, sse = after["overshoot_pct"], after[f"steady_state_error_{unit}"]
+            ok = (not early and (change is None or bool(restarts)) and overshoot is not None
+                  and 0.0 <= overshoot <= 15.0 and abs(sse) < 1.0)
+            missed += not ok
+            label = "none" if change is None else f"kgap 25 → {change.split('=')[1]}"
+            lines.append(
+                f"| {label} | {seed} | {', '.join(f'{t:.3f}' for t in restarts) or '–'} | "
+                f"{before['overshoot_pct']:.1f} | {before[f'steady_state_error_{unit}']:+.2f} | "
+                f"{before[f'tracking_rms_{unit}']:.1f} | "
+                f"{'–' if overshoot is None else f'{overshoot:.1f}'}{'' if ok else ' **missed**'} | "
+                f"{'–' if sse is None else f'{sse:+.2f}'} | {after.get(f'tracking_rms_{unit}', float('nan')):.1f} | "
+                f"{after.get('averaged_periods', '–')} | "
+                f"{np.max(np.abs(proc.u[CHANGE_TICK:])):.0f} |")
+            print(lines[-1], file=sys.stderr, flush=True)
+    return "\n".join(lines), missed
+
+
+if __name__ == "__main__":
+    # python tests/test_selftune_mill.py [--full]: seeds 0–7, or 0–15 with --full.
+    table, missed = _plant_change_table(range(16 if sys.argv[1:] == ["--full"] else 8))
+    print(table)
+    print(f"\n{missed} runs missed a target")
+    sys.exit(1 if missed else 0)

@@ -124,7 +124,7 @@ def _add_learn_settings(p: argparse.ArgumentParser) -> None:
     g.add_argument("--window-points", type=int, default=d.window_points,
                    help=f"nodes of the window look-up table (default {d.window_points})")
     g.add_argument("--filter", type=_fraction, default=d.filter_pole, metavar="POLE",
-                   help="single-pole filter on the change, pole in [0, 1); 0 = off (default)")
+                   help=f"single-pole filter on the change, pole in [0, 1); 0 = off (default {d.filter_pole:g})")
     g.add_argument("--cycles-per-datum", type=positive_int, default=d.max_cycles_per_datum,
                    help=f"updates at one datum sample before it is skipped (default {d.max_cycles_per_datum})")
     g.add_argument("--learn-cycles", type=positive_int, default=d.max_cycles,
@@ -631,15 +631,24 @@ def _selftune_options(p: argparse.ArgumentParser) -> None:
     t.add_argument("--converge-window", type=positive_int, default=c.converge_window,
                    help=f"samples of the convergence test (default {c.converge_window})")
     t.add_argument("--no-freeze", action="store_true", help="keep estimating after convergence")
-    t.add_argument("--restart-factor", type=float, default=c.restart_factor,
-                   help=f"restart when the mean-square prediction error exceeds this × the converged level "
-                        f"(default {c.restart_factor:g})")
+    t.add_argument("--monitor-window", type=positive_int, default=c.monitor_window,
+                   help=f"samples over which the performance monitor weighs the prediction error after "
+                        f"convergence (default {c.monitor_window}, 1 s at 200 Hz)")
+    t.add_argument("--restart-share", type=float, default=c.restart_share,
+                   help=f"restart when a re-fit of the model would remove more than this share of the "
+                        f"prediction error over the monitor window (default {c.restart_share:g})")
+    t.add_argument("--restart-inflation", type=float, default=c.restart_inflation,
+                   help=f"a restart multiplies the estimator covariance by this (default {c.restart_inflation:g}; "
+                        "0 resets it to --p0 instead)")
     t.add_argument("--error-floor", type=float, default=c.error_floor,
                    help="RMS prediction error never counted as degraded, units (default 0)")
     t.add_argument("--theta-limit", type=float, default=c.theta_limit,
                    help=f"|θ| beyond this is a diverging estimate (default {c.theta_limit:g})")
     t.add_argument("--jump-threshold", type=float, default=c.jump_threshold,
                    help="a jump in y larger than this resets the covariance, units (default none)")
+    t.add_argument("--u-range", type=float, default=d.u_range,
+                   help=f"keep the control within ± this many reference amplitudes of the offset "
+                        f"(default {d.u_range:g}; 0 = only the channel's limits and --u-min/--u-max)")
     t.add_argument("--u-min", type=float, default=c.u_min, help="lowest control, units about the offset "
                    "(default: the channel's limit)")
     t.add_argument("--u-max", type=float, default=c.u_max, help="highest control (default: the channel's limit)")
@@ -655,12 +664,14 @@ def _build_selftune(args: argparse.Namespace, rig: RigSession) -> Selftune:
         ud=not args.plain_rls, trace_max=args.trace_max, kucera_tol=args.kucera_tol or None,
         max_condition=args.max_condition, settle_samples=None if args.settle_samples == -1 else args.settle_samples,
         converge_window=args.converge_window, converge_tol=args.converge_tol,
-        freeze_when_converged=not args.no_freeze, restart_factor=args.restart_factor, error_floor=args.error_floor,
+        freeze_when_converged=not args.no_freeze, monitor_window=args.monitor_window, restart_share=args.restart_share,
+        restart_inflation=args.restart_inflation or None, error_floor=args.error_floor,
         theta_limit=args.theta_limit, jump_threshold=args.jump_threshold, u_min=args.u_min, u_max=args.u_max,
         du_max=args.du_max)
     settings = SelftuneSettings(tuner=tuner, reference=args.reference, amplitude=args.amplitude, hz=args.hz,
                                 step_at_s=args.step_at, duration_s=args.duration, cycle_s=args.cycle,
-                                offset=args.offset, evaluate_after_s=args.evaluate_after, seed=args.seed)
+                                offset=args.offset, evaluate_after_s=args.evaluate_after, seed=args.seed,
+                                u_range=args.u_range or None)
     proc = _SelftuneRun(settings, dac, feedback, column, sample_hz, _hold_codes(rig), index)
     proc._save_to = args.save_model
     return proc

@@ -23,13 +23,14 @@ from .prbs import FEEDBACK_TAP, PrbsTest, prbs, prbs_sampled
 from .references import Reference, reference_waveform
 from .response import StepFigures, step_figures
 from .rls import RLS, ArxRegressor
-from .selftuner import Event, SelfTuner, SelfTunerConfig, Tick
+from .selftuner import Event, PerformanceMonitor, Restart, SelfTuner, SelfTunerConfig, Tick
 
 __all__ = [
     "FactoredTF", "Mracs", "MracsSettings", "SinePoint", "SineStep", "TfFit", "compensator", "fit_transfer_function",
     "follower_gains", "lyapunov_p", "natural_frequency_hz", "reference_model", "second_order_plant",
     "sine_response", "sine_wave", "stepped_sine",
-    "FEEDBACK_TAP", "RLS", "ArxIdentification", "ArxRegressor", "Candidate", "Event", "PrbsTest", "Reference",
+    "FEEDBACK_TAP", "RLS", "ArxIdentification", "ArxRegressor", "Candidate", "Event", "PerformanceMonitor", "PrbsTest",
+    "Reference", "Restart",
     "SelfTuner", "SelfTunerConfig", "StepFigures", "Synthesis", "Tick", "arx_fit", "arx_predict", "arx_regressors", "arx_simulate",
     "closed_loop_poles", "closed_loop_polynomial", "desired_poles", "empirical_frequency_response",
     "fit_percent", "frequency_response", "identify_arx", "impulse_response", "information_criterion",

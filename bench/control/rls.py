@@ -8,7 +8,8 @@ Both forms give the same θ and P up to rounding, which the tests check.
 
 Forgetting (λ < 1) lets the estimate follow a changing plant but winds P up when the input
 stops exciting; ``trace_max`` bounds the trace against that wind-up. ``reset_covariance`` is
-the covariance reset after a jump (Groves's ``P RESET``).
+the covariance reset after a jump (Groves's ``P RESET``); ``scale_covariance`` the gentler
+restart that keeps what the estimator has learnt, only with less confidence in it.
 
 ``ArxRegressor`` builds φ for ARX and extended-least-squares (ARMAX) models from a stream of
 samples, so a caller feeds ``(u, y)`` and never indexes histories.
@@ -82,6 +83,21 @@ class RLS:
         else:
             self._P = p0 * np.eye(self.n)
 
+    def scale_covariance(self, factor: float) -> None:
+        """Multiply P by ``factor`` and keep θ: ``factor`` > 1 weighs all past samples ``1/factor``.
+
+        Unlike :meth:`reset_covariance` this keeps the shape of P, so directions the data
+        never excited stay as uncertain as they were relative to the others.
+
+        Raises:
+            BadValue: a factor that is not positive and finite.
+        """
+        factor = _checks.positive("covariance scale factor", factor)
+        if self.ud:
+            self._D *= factor
+        else:
+            self._P *= factor
+
     def restart(self) -> None:
         """Forget everything: θ = 0 and P = p0·I."""
         self.theta = np.zeros(self.n)
@@ -120,14 +136,8 @@ class RLS:
         if self.trace_max is not None:
             trace = self.trace
             if trace > self.trace_max:
-                self._scale_covariance(self.trace_max / trace)
+                self.scale_covariance(self.trace_max / trace)
         return self.theta
-
-    def _scale_covariance(self, factor: float) -> None:
-        if self.ud:
-            self._D *= factor
-        else:
-            self._P *= factor
 
     def _update_plain(self, phi: np.ndarray) -> np.ndarray:
         p_phi = self._P @ phi

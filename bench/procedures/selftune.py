@@ -10,16 +10,19 @@ happened (switch-on, convergence, restart…) and for the last tick of the cycle
 
 Values are deviations from ``offset``, the operating point, in the units of the channels (µm
 on the mill). The control is the code nearest to the tuner's u; on the mill that is 4.9 µm
-per DAC code, so the quantisation is part of the loop the tuner sees.
+per DAC code, so the quantisation is part of the loop, and the tuner is told the applied value.
 
 A lost or slipped scan spoils the cycle (the runner logs it as repeated) but not the loop's
 time: the runner hands the tuner the previous scan again for that tick, and the reference
 carries on where it was.
 
-Figures (:meth:`result`) are taken from ``evaluate_after_s`` after switch-on: a square-wave
-response is averaged over its whole periods first (the periodic part adds, noise and
-disturbances average down) and its overshoot compared with the designed response
-``[T/B]₁ z⁻¹B/T r`` of the estimated B; the steady-state error is the mean over every step.
+Figures (:meth:`result`) are taken from ``evaluate_after_s`` after switch-on, or after the last
+restart of the estimator when the jacketing restarted it: a square-wave response is averaged
+over its whole periods first (the periodic part adds, noise and disturbances average down) and
+its overshoot compared with the designed response ``[T/B]₁ z⁻¹B/T r`` of the estimated B; the
+steady-state error is the mean over every step. ``restarts`` says when and why the estimator
+restarted and when it converged again; ``segments`` has the figures of each stretch, switch-on
+to the first restart (the loop before a plant change), and so on to the end.
 """
 
 from __future__ import annotations
@@ -45,7 +48,7 @@ class SelftuneSettings:
     Attributes:
         tuner: the self-tuner's settings (model order, design, estimator, jacketing, limits);
             its ``u_min``/``u_max`` are deviations from ``offset``, and are narrowed to the
-            input channel's code limits.
+            input channel's code limits and to ``u_range``.
         reference: waveform (``square``, ``sine``, ``prbs``, ``noise``, ``step``).
         amplitude: reference level (units of the loop).
         hz: frequency of the square wave and sine (Hz).
@@ -55,6 +58,9 @@ class SelftuneSettings:
         offset: operating point the loop works about (units).
         evaluate_after_s: settling allowed after switch-on before the response is judged (s).
         seed: seed of the noise reference.
+        u_range: the control is kept within ± this many reference amplitudes of the offset
+            (Groves §4.3.1, §5.2: watch the control signal, an estimate on its way can ask for
+            far more than the loop can take); ``None``: only the channel's and the tuner's limits.
     """
 
     tuner: SelfTunerConfig = field(default_factory=SelfTunerConfig)
@@ -67,6 +73,7 @@ class SelftuneSettings:
     offset: float = 0.0
     evaluate_after_s: float = 1.0
     seed: int = 0
+    u_range: float | None = 10.0
 
     def __post_init__(self) -> None:
         for what in ("duration_s", "cycle_s"):
@@ -79,6 +86,9 @@ class SelftuneSettings:
                 raise BadValue(what, value, "a finite number")
         if self.evaluate_after_s < 0 or self.step_at_s < 0:
             raise BadValue("evaluate_after_s / step_at_s", (self.evaluate_after_s, self.step_at_s), "≥ 0 s")
+        if self.u_range is not None and (isinstance(self.u_range, bool) or not isinstance(self.u_range, (int, float))
+                                         or not math.isfinite(self.u_range) or self.u_range <= 0):
+            raise BadValue("u_range", self.u_range, "a positive number of reference amplitudes, or None")
 
 
 def _pairs(z: np.ndarray) -> list[list[float]]:
@@ -123,7 +133,16 @@ class Selftune:
             raise BadValue(f"offset on {dac.name}", s.offset,
                            f"inside the channel's range {lo + s.offset:g}..{hi + s.offset:g} {dac.unit}")
         u_min, u_max = max(s.tuner.u_min, lo), min(s.tuner.u_max, hi)
-        self.tuner = SelfTuner(replace(s.tuner, u_min=u_min, u_max=u_max))
+        if s.u_range is not None:
+            # On the mill ±10 amplitudes is ±100 µm for the ±10 µm wave, the error at which the
+            # servo valve reaches its 50 mA. Without it an estimate still on its way (just after
+            # switch-on or a restart) can ask for the DAC's 2 mm; the valve saturates, the linear
+            # estimate learns the rate limit as gain, and such runs were seen to stay wild.
+            span = s.u_range * abs(s.amplitude)
+            u_min, u_max = max(u_min, -span), min(u_max, span)
+        # The tuner regresses on the value the DAC applies, not the one it asked for: half a
+        # code (2.4 µm on the mill) of error in every u is input noise the estimator cannot see.
+        self.tuner = SelfTuner(replace(s.tuner, u_min=u_min, u_max=u_max), actuator=self._applied)
         self.design_poles = np.roots(np.r_[1.0, desired_poles(s.tuner.wn, s.tuner.zeta, self.fs)])
         self._hold = np.asarray(hold_codes, dtype=np.int64)
         self.k = 0
@@ -137,6 +156,7 @@ class Selftune:
         self._messages: list[tuple[str, dict[str, Any]]] = []
         self.restarts: list[float] = []
         """Times (s) the jacketing restarted the estimator (degraded performance)."""
+        self._converged_ticks: list[int] = []
 
     # --- the procedure protocol ------------------------------------------------------------
     def plan_cycle(self, cycle: int) -> CyclePlan:
@@ -149,19 +169,29 @@ class Selftune:
         k = self.k
         y = float(scan.values[self._column]) - self.settings.offset
         tick = self.tuner.step(float(self.r[k]), y)
-        code = int(np.clip(np.rint(self.dac.cal.to_code(tick.u + self.settings.offset)),
-                           self.dac.min_code, self.dac.max_code))
+        code = self._code(tick.u)
         self.y[k], self.e[k], self.closed[k] = y, tick.prediction_error, tick.closed_loop
-        self.u[k] = float(self.dac.cal.to_value(code)) - self.settings.offset
+        self.u[k] = tick.u
         for event in tick.events:
             self._events[event.value] = self._events.get(event.value, 0) + 1
             if event.value == "restart":
                 self.restarts.append(k / self.fs)
+            elif event.value == "converged":
+                self._converged_ticks.append(k)
         self._ticks.append(tick)
         self.k += 1
         codes = self._hold.copy()
         codes[self.axis] = code
         return codes
+
+    def _code(self, u: float) -> int:
+        """The DAC code nearest to control u (a deviation from the offset)."""
+        return int(np.clip(np.rint(self.dac.cal.to_code(u + self.settings.offset)), self.dac.min_code,
+                           self.dac.max_code))
+
+    def _applied(self, u: float) -> float:
+        """The control the DAC applies when asked for u: the value of the nearest code."""
+        return float(self.dac.cal.to_value(self._code(u))) - self.settings.offset
 
     def finish_cycle(self, data: CycleData) -> dict[str, Any]:
         """Summarise the cycle and queue its trace and model records."""
@@ -198,7 +228,7 @@ class Selftune:
         """Switch-on time, response figures, closed-loop poles and the model; ``ok`` once tuned."""
         tuner = self.tuner
         out: dict[str, Any] = {"ticks_run": self.k, "events": dict(self._events), "restarts_s": list(self.restarts),
-                               "design_poles": _pairs(self.design_poles)}
+                               "restarts": self._restart_records(), "design_poles": _pairs(self.design_poles)}
         if tuner.switch_on_tick is None or tuner.controller is None:
             return {"verdict": "not-tuned" if self.done else "incomplete", "switch_on_s": None,
                     "overshoot_pct": None, f"steady_state_error_{self.feedback.unit}": None,
@@ -213,12 +243,14 @@ class Selftune:
             "closed_loop_poles": _pairs(poles),
             "dominant_pole_error": error,
             "order": [tuner.config.na, tuner.config.nb, tuner.config.nk],
+            "design_order": list(tuner.design_order),
             "a": tuner.a.tolist(), "b": tuner.b.tolist(),
             "controller": {"f": c.f.tolist(), "g": c.g.tolist(), "h": c.h.tolist(), "condition": c.condition,
                            "residual": c.residual},
             "peak_u": float(np.max(np.abs(self.u[: self.k]))) if self.k else 0.0,
             "peak_du": float(np.max(np.abs(np.diff(self.u[: self.k])))) if self.k > 1 else 0.0,
-            **self._figures(),
+            **self.figures(self._starts()[-1], self.k, detail=True),
+            "segments": self._segments(),
         })
         return {"verdict": "ok" if self.done else "incomplete", **out}
 
@@ -245,36 +277,68 @@ class Selftune:
             record["controller"] = controller
         return record
 
-    def _figures(self) -> dict[str, Any]:
-        s, tuner = self.settings, self.tuner
-        # Judge the loop as it is now: after the last (re)start of the estimator, if any.
-        since = max([tuner.switch_on_tick] + [round(t * self.fs) for t in self.restarts])
+    def _starts(self) -> list[int]:
+        """Ticks from which a controller was being (re)learnt: switch-on, then every restart."""
+        return [self.tuner.switch_on_tick] + [r.tick for r in self.tuner.restarts]
+
+    def _restart_records(self) -> list[dict[str, Any]]:
+        """Every restart: when, why (the monitor's figures) and when the estimate converged again."""
+        unit, out = self.feedback.unit, []
+        for restart in self.tuner.restarts:
+            again = next((k for k in self._converged_ticks if k > restart.tick), None)
+            out.append({"tick": restart.tick, "at_s": restart.tick / self.fs,
+                        "why": "degraded performance: a re-fit of the model would remove "
+                               f"{100 * restart.explained_share:.0f} % of the prediction error",
+                        "explained_share": restart.explained_share, f"prediction_error_rms_{unit}": restart.rms_error,
+                        "reconverged_s": None if again is None else again / self.fs})
+        return out
+
+    def _segments(self) -> list[dict[str, Any]]:
+        """The figures of each stretch run by one (re)learnt controller: switch-on to the first restart, …"""
+        starts = self._starts()
+        ends = [*starts[1:], self.k]
+        return [{"from_s": since / self.fs, "to_s": end / self.fs, **self.figures(since, end, detail=False)}
+                for since, end in zip(starts, ends)]
+
+    def figures(self, since: int, end: int, detail: bool = False) -> dict[str, Any]:
+        """Response figures of the loop from tick ``since`` + ``evaluate_after_s`` to tick ``end``.
+
+        Overshoot (%) of the square wave averaged over whole periods, or of the step;
+        steady-state error (units) averaged over the steps; tracking RMS (units). A stretch that
+        ends before the run does is judged up to its last whole step. ``detail`` adds the
+        comparison with the designed response, which uses the current estimate (so is only
+        meaningful for the stretch it controls).
+        """
+        s = self.settings
         start = since + round(s.evaluate_after_s * self.fs)
         unit = self.feedback.unit
         out: dict[str, Any] = {"evaluated_from_s": start / self.fs, "overshoot_pct": None,
                                f"steady_state_error_{unit}": None}
-        r, y = self.r[: self.k], self.y[: self.k]
-        if start >= self.k - 2:
+        if end < self.k and s.reference in ("square", "step"):
+            # A stretch cut by a restart ends with its last whole step.
+            edges = np.flatnonzero(np.diff(self.r[:end]) != 0) + 1
+            end = int(edges[-1]) if edges.size else end
+        r, y = self.r[:end], self.y[:end]
+        if start >= end - 2:
             return out
         out[f"tracking_rms_{unit}"] = float(np.sqrt(np.mean((y[start:] - r[start:]) ** 2)))
-        designed = self._designed(r)
         if s.reference == "square":
             period = round(self.fs / s.hz)
             first = -(-start // period) * period  # the first whole period after start
-            cycles = (self.k - first) // period
+            cycles = (end - first) // period
             if cycles >= 1:
                 mean_y = y[first : first + cycles * period].reshape(cycles, period).mean(axis=0)
                 ref = r[first : first + period]
-                design = designed[first : first + period]
                 # Two copies so that the step at the period boundary is judged too; the first
                 # two steps are the period's two.
                 steps = step_figures(np.tile(ref, 2), np.tile(mean_y, 2), start=1).overshoot_pct[:2]
-                out.update({"overshoot_pct": float(np.mean(steps)),
-                            "overshoot_steps_pct": steps.tolist(),
-                            "designed_overshoot_pct": float(np.mean(
-                                step_figures(np.tile(ref, 2), np.tile(design, 2), start=1).overshoot_pct[:2])),
-                            "averaged_periods": int(cycles),
-                            f"response_vs_design_rms_{unit}": float(np.sqrt(np.mean((mean_y - design) ** 2)))})
+                out.update({"overshoot_pct": float(np.mean(steps)), "averaged_periods": int(cycles)})
+                if detail:
+                    design = self._designed(r)[first : first + period]
+                    out.update({"overshoot_steps_pct": steps.tolist(),
+                                "designed_overshoot_pct": float(np.mean(
+                                    step_figures(np.tile(ref, 2), np.tile(design, 2), start=1).overshoot_pct[:2])),
+                                f"response_vs_design_rms_{unit}": float(np.sqrt(np.mean((mean_y - design) ** 2)))})
         if s.reference in ("square", "step"):
             try:
                 figures = step_figures(r, y, start=start)
