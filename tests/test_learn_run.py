@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 
 import numpy as np
+import pytest
 
 from bench.cli import main
 from bench.motion import load_motion
@@ -124,16 +125,35 @@ def test_learn_rejects_bad_options_with_exit_code_2(tmp_path, capsys):
     assert code == 2 and "nope" in err
 
 
-def test_learn_on_the_robot_rig_cuts_the_table_6_14_errors(tmp_path):
-    """A short robot run: rise 1.5 s, loaded, thesis settings, 8 learning cycles."""
-    sampled = load_motion("vernon-6.14", {"rise": 1.5}).sample(0.01, resolve_profile("robot"))
+def learn_on_the_robot(rise: float, payload: float, **settings) -> dict:
+    """`learn` on the table 6.14 motion at ``rise`` s with ``payload`` kg; the run's result."""
+    sampled = load_motion("vernon-6.14", {"rise": rise}).sample(0.01, resolve_profile("robot"))
     spans = [(s.start, s.stop) for s in sampled.segments if s.tuned]
-    with open_rig("robot", plant_params={"payload_kg": 16.2}) as rig:
-        proc = Learn(sampled.codes, spans, LearnSettings(max_cycles=8))
-        result = Runner(rig, proc).run()
-    assert result["verdict"] in ("ok", "not-converged")
+    with open_rig("robot", plant_params={"payload_kg": payload}) as rig:
+        return Runner(rig, Learn(sampled.codes, spans, LearnSettings(**settings))).run()
+
+
+@pytest.mark.parametrize("payload", [0.0, 16.2])
+@pytest.mark.parametrize("rise", [2.0, 1.5, 1.26])
+def test_the_table_6_14_rise_is_fully_tuned_within_vernons_7_to_24_cycles(rise, payload):
+    """SPEC §7.1 with the thesis settings (L 0.9, bounds 2/3/4, lead 5): run with -s for the table."""
+    result = learn_on_the_robot(rise, payload)
     untuned, final = np.array(result["peak_error_per_cycle"][0]), np.array(result["final_peak_error"])
-    assert np.all(untuned > 60) and np.all(final < untuned / 3)
+    print(f"learn rise {rise} s, payload {payload} kg: {result['verdict']} in {result['cycles_to_tune']} cycles, "
+          f"peak error {untuned.tolist()} -> {final.tolist()}, mean {result['final_mean_error']} codes")
+    assert result["verdict"] == "ok" and 7 <= result["cycles_to_tune"] <= 24
+    # near the static errors (R2: 2-4 codes): a peak of a few codes, a fifth or less of the untuned one
+    assert np.all(final <= 10) and np.all(final < untuned / 5)
+    assert np.all(np.array(result["final_mean_error"]) < 3)
+
+
+def test_a_phase_lead_of_5_tunes_the_robot_where_a_lead_of_1_does_not():
+    """Vernon ch. 6.2.4: processing sample i from the error at i + 5 converges much faster."""
+    five = learn_on_the_robot(1.5, 0.0, lead=5, max_cycles=12)
+    one = learn_on_the_robot(1.5, 0.0, lead=1, max_cycles=12)
+    best_with_one = min(max(peak) for peak in one["peak_error_per_cycle"])
+    assert five["verdict"] == "ok" and one["verdict"] != "ok"
+    assert best_with_one > 2 * max(five["final_peak_error"])
 
 
 def test_bench_twenty_learning_cycles_on_the_embedded_rig_with_logging(benchmark, tmp_path):

@@ -283,9 +283,21 @@ def test_r4_saturated_rises_ring_on_stopping(r4_oscillation):
 
 
 def test_r5_vertical_ringing_grows_with_the_payload(r4_oscillation):
-    # ch. 6.4.1 (i): axis 2's "oscillatory amplitude increasing with" the load. (That the load
-    # "damps out the erratic oscillatory component" is not reproduced: see the README.)
+    # ch. 6.4.1 (i): axis 2's "oscillatory amplitude increasing with" the load.
     assert r4_oscillation[(0.83, LOADED)][1][1] > 1.5 * r4_oscillation[(0.83, 0.0)][1][1]
+
+
+def test_r5_the_payload_damps_the_slow_rise_judder_of_axes_1_and_2(r4_oscillation):
+    # ch. 6.4.1 (i): the load "damps out the erratic oscillatory component" — on the swing and
+    # vertical axes here; the heavier horizontal slide rings more instead (see the README).
+    loaded, unloaded = r4_oscillation[(3.0, LOADED)][0], r4_oscillation[(3.0, 0.0)][0]
+    assert np.all(loaded[:2] < unloaded[:2])
+
+
+def test_r4_the_vertical_judder_at_3_s_stands_well_above_its_noise(r4_oscillation):
+    # fig. 8.4's erratic 3 s response: axis 2's stick-slip, several times the 0.34-code noise band
+    slow, medium = r4_oscillation[(3.0, 0.0)][0][1], r4_oscillation[(1.5, 0.0)][0][1]
+    assert slow > 1.4 * medium and slow > 1.5
 
 
 # --- R5: payload ---------------------------------------------------------------------------------

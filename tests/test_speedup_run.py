@@ -5,17 +5,20 @@ from __future__ import annotations
 import json
 
 import numpy as np
+import pytest
 
 from bench.cli import main
 from bench.procedures.tablefile import parse_table
 from logs.reader import RunReader
 
 
-def test_speedup_from_3_s_lands_in_vernons_band_then_learn_cuts_the_errors(tmp_path, capsys):
+@pytest.mark.parametrize("payload", ["0", "16.2"])
+def test_speedup_from_3_s_lands_in_vernons_band_then_learn_cuts_the_errors(tmp_path, capsys, payload):
     """Vernon ch. 8: from 3 s with R = 0.95 the chosen duration is 1.21 s; SPEC band 1.0–1.3 s."""
     log, table = tmp_path / "speedup.mcap", tmp_path / "fast.csv"
     code = main(["run", "speedup", "--rig", "robot", "--motion", "vernon-8.11", "--R", "0.95", "--learn",
-                 "--learn-cycles", "6", "--out", str(log), "--save-table", str(table), "--json"])
+                 "--learn-cycles", "6", "--plant-param", f"payload_kg={payload}",
+                 "--out", str(log), "--save-table", str(table), "--json"])
     out, err = capsys.readouterr()
     result = json.loads(out)
     assert code == (0 if result["verdict"] == "ok" else 1), err

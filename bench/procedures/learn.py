@@ -48,7 +48,10 @@ class LearnSettings:
         lead: phase lead p, samples (Vernon's convention: 1 is his eq. 6.15, no extra lead).
         decay: window exponent at the segment end.
         window_points: nodes of the window look-up table.
-        filter_pole: single-pole filter on the change, 0 ≤ a < 1 (0: off, as Vernon's results).
+        filter_pole: single-pole filter on the change, 0 ≤ a < 1 (0: off). Vernon used one in
+            "the final, robot implementation" (ch. 6.3.2) without giving its pole; 0.5 keeps
+            the change from feeding the vertical axis' 12–13 Hz mode back through the lead
+            (docs/learning.md has the measurements with and without it).
         max_cycles_per_datum: updates at one datum before it is skipped.
         max_cycles: learning cycles before giving up as not converged.
         divergence: a cycle whose peak error on the tuned segments exceeds this multiple of the
@@ -65,7 +68,7 @@ class LearnSettings:
     lead: int = 5
     decay: float = DEFAULT_DECAY
     window_points: int = DEFAULT_POINTS
-    filter_pole: float = 0.0
+    filter_pole: float = 0.5
     max_cycles_per_datum: int = 5
     max_cycles: int = 40
     divergence: float = 2.0

@@ -16,8 +16,8 @@ import numpy as np
 
 from drivers.errors import BadValue
 
-DEFAULT_DECAY = 3.0
-"""Exponent ``a`` at the segment end: the window falls to e⁻³ ≈ 5 % there."""
+DEFAULT_DECAY = 2.0
+"""Exponent ``a`` at the segment end: the window falls to e⁻² ≈ 14 % there."""
 DEFAULT_POINTS = 9
 """Nodes of the coarse look-up table, evenly spaced from the datum to the segment end."""
 

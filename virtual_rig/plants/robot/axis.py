@@ -45,7 +45,7 @@ class HydraulicAxis:
         "x", "v", "p", "spool", "p_slow", "acc", "inertia", "load", "coupling", "stiffness_gain",
         "slip_codes", "stuck", "_codes_per_unit", "_code_at_zero", "_lo", "_hi", "_gain", "_pf",
         "_offset", "_valve_tau", "_filter_tau", "_spool_blend", "_slow_blend", "_qmax", "_null_pos",
-        "_null_neg", "_null_width", "_knee", "_disp", "_leak", "_coulomb", "_breakaway", "_stribeck", "_viscous", "_h",
+        "_null_neg", "_null_width", "_knee", "_knee_order", "_disp", "_leak", "_coulomb", "_breakaway", "_stribeck", "_viscous", "_h",
     )
 
     def __init__(self, params: Mapping[str, Any], cal: Calibration, h: float) -> None:
@@ -62,6 +62,7 @@ class HydraulicAxis:
         self._null_pos, self._null_neg = params["null_gain"]
         self._null_width = params["null_width"]
         self._knee = params["flow_knee"]
+        self._knee_order = params["flow_knee_order"]
         self._disp = params["displacement"]
         self._leak = params["leakage_m3s_per_pa"]
         self._coulomb = params["coulomb"]
@@ -102,32 +103,35 @@ class HydraulicAxis:
 
     def advance(self, command_code: float, supply_pa: float, supply_rated_pa: float) -> float:
         """One sub-step of the loop and the mechanics; returns the flow drawn from supply, m³/s."""
-        h = self._h
+        # State in locals: this runs 15 times a tick, and attribute reads are most of its cost.
+        h, x, v, p = self._h, self.x, self.v, self.p
         # The analogue loop compares the DAC voltage with the potentiometer, gear slip included.
-        error = command_code - (self._code_at_zero + self.x * self._codes_per_unit + self.slip_codes)
-        self.p_slow += (self.p - self.p_slow) * self._slow_blend
-        demand = self._gain * error + self._offset - self._pf * (self.p - self.p_slow)
+        error = command_code - (self._code_at_zero + x * self._codes_per_unit + self.slip_codes)
+        p_slow = self.p_slow = self.p_slow + (p - self.p_slow) * self._slow_blend
+        demand = self._gain * error + self._offset - self._pf * (p - p_slow)
         demand = 1.0 if demand > 1.0 else (-1.0 if demand < -1.0 else demand)
-        if not self.stuck:
-            self.spool += (demand - self.spool) * self._spool_blend
         s = self.spool
+        if not self.stuck:
+            s = self.spool = s + (demand - s) * self._spool_blend
         # Null region: flow gain between null_neg and null_pos of nominal, fading with opening
         # (beyond 10 widths the correction is below 5e-5 and is skipped).
         null = self._null_width
         if s >= 0.0:
             shaped = s * (1.0 + (self._null_pos - 1.0) * math.exp(-s / null)) if s < 10.0 * null else s
-            drop = supply_pa - self.p
+            drop = supply_pa - p
         else:
             shaped = s * (1.0 + (self._null_neg - 1.0) * math.exp(s / null)) if s > -10.0 * null else s
-            drop = supply_pa + self.p
-        if self._knee != math.inf:
-            # Flow gain droops at large openings (soft flow saturation of the ports).
-            shaped = shaped / math.sqrt(1.0 + (shaped / self._knee) ** 2)
+            drop = supply_pa + p
+        knee = self._knee
+        if knee != math.inf:
+            # Flow gain droops at large openings (flow saturation of the ports): gently for a
+            # low order, to a hard limit for a high one.
+            n = self._knee_order
+            shaped = shaped / (1.0 + abs(shaped / knee) ** n) ** (1.0 / n)
         flow = self._qmax * shaped * math.sqrt(drop / supply_rated_pa) if drop > 0.0 else 0.0
         disp = self._disp
-        self.p += h * self.stiffness_gain * (flow - disp * self.v - self._leak * self.p)
-        force = disp * self.p + self.load - self._viscous * self.v - self.coupling
-        v = self.v
+        p = self.p = p + h * self.stiffness_gain * (flow - disp * v - self._leak * p)
+        force = disp * p + self.load - self._viscous * v - self.coupling
         if v == 0.0 and abs(force) <= self._breakaway:
             self.acc = 0.0  # stuck: seal friction holds the load
             return abs(flow)
@@ -135,15 +139,15 @@ class HydraulicAxis:
         # source of stick-slip judder at low speed.
         speed = abs(v)
         friction = self._coulomb
-        if speed < 10.0 * self._stribeck:
-            friction += (self._breakaway - self._coulomb) * math.exp(-speed / self._stribeck)
+        stribeck = self._stribeck
+        if speed < 10.0 * stribeck:
+            friction += (self._breakaway - friction) * math.exp(-speed / stribeck)
         if v < 0.0 or (v == 0.0 and force < 0.0):
             friction = -friction
-        acc = (force - friction) / self.inertia
-        v_new = v + h * acc
+        v_new = v + h * (force - friction) / self.inertia
         if v != 0.0 and (v > 0.0) != (v_new > 0.0):
             v_new = 0.0  # friction stops the axis inside the step rather than reversing it
-        x = self.x + 0.5 * h * (v + v_new)  # trapezoidal: no half-step lead of x over v
+        x += 0.5 * h * (v + v_new)  # trapezoidal: no half-step lead of x over v
         if x <= self._lo or x >= self._hi:
             x = self._lo if x <= self._lo else self._hi
             v_new = 0.0

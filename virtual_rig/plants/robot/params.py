@@ -39,7 +39,8 @@ _COMMON_AXIS: dict[str, Any] = {
     "valve_flow_m3s": 1.6e-4,      # valve flow at full spool and full supply drop
     "valve_tau_s": 0.002,          # spool time constant (Moog 76: ~80 Hz bandwidth)
     "null_gain": [1.8, 0.6],       # flow gain at null relative to nominal, +/- spool
-    "flow_knee": math.inf,         # spool opening at which the flow gain has drooped to 1/√2
+    "flow_knee": math.inf,         # spool opening where the flow gain has drooped to 2^(-1/order)
+    "flow_knee_order": 2.0,        # sharpness of that droop (large: a hard flow limit)
     "null_width": 0.03,            # spool fraction over which the null gain fades out
     "valve_offset": 0.0,           # spool null offset (fraction of full stroke)
     "leakage_m3s_per_pa": 3.0e-13,  # cross-piston + valve leakage coefficient
@@ -57,13 +58,13 @@ _COMMON_AXIS: dict[str, Any] = {
 
 AXIS_DEFAULTS: dict[str, dict[str, Any]] = {
     "axis1": {**_COMMON_AXIS, "inertia_kgm2": 5.0,
-              "displacement": 1.0e-4, "volume_m3": 1.3e-4, "valve_flow_m3s": 2.48e-4, "flow_knee": 0.8,
+              "displacement": 1.0e-4, "volume_m3": 1.3e-4, "valve_flow_m3s": 2.48e-4, "flow_knee": 0.631, "flow_knee_order": 6.0,
               "valve_offset": 0.004, "coulomb": 20.0, "breakaway": 45.0, "viscous": 40.0,
               "gain_per_code": 0.0045, "pressure_feedback_per_pa": 1.25e-9,
               "noise_codes": 0.5, "offset_codes": 1.0, "travel_codes": [60, 4035]},
     "axis2": {**_COMMON_AXIS, "inertia_kgm2": 2.0, "mass_kg": 50.0, "cg_m": 0.35,
-              "displacement": 2.1e-4, "volume_m3": 5.5e-4, "valve_flow_m3s": 2.10e-4, "flow_knee": 0.8,
-              "valve_offset": -0.006, "coulomb": 50.0, "breakaway": 50.0, "viscous": 60.0,
+              "displacement": 2.1e-4, "volume_m3": 5.5e-4, "valve_flow_m3s": 2.10e-4, "flow_knee": 0.631, "flow_knee_order": 6.0,
+              "valve_offset": -0.006, "coulomb": 50.0, "breakaway": 120.0, "stribeck_velocity": 0.03, "viscous": 60.0,
               "gain_per_code": 0.0061, "pressure_feedback_per_pa": 1.25e-8,
               "noise_codes": 0.6, "offset_codes": -1.5},
     "axis3": {**_COMMON_AXIS, "mass_kg": 45.0, "cg_m": -0.3,
@@ -76,7 +77,7 @@ AXIS_DEFAULTS: dict[str, dict[str, Any]] = {
 # Keys that must be strictly positive (a zero would divide or stop the physics).
 _POSITIVE = {"max_substep_s", "supply_pa", "pump_flow_m3s", "pump_droop", "accumulator_m3_per_pa",
              "oil_bulk_pa", "oil_warmup_s", "displacement", "volume_m3", "valve_flow_m3s",
-             "valve_tau_s", "flow_knee", "null_width", "stribeck_velocity", "pressure_filter_s", "gain_per_code"}
+             "valve_tau_s", "flow_knee", "flow_knee_order", "null_width", "stribeck_velocity", "pressure_filter_s", "gain_per_code"}
 # Keys that may be negative (offsets and the cg of the slide behind its joint reference).
 _SIGNED = {"valve_offset", "offset_codes", "cg_m"}
 

@@ -69,6 +69,9 @@ class RobotPlant:
         self._seed_state = rng.bit_generator.state
         self._armed: list[ArmedFault] = []
         self._out = np.zeros(MUX_CHANNELS)
+        # Per axis: state, feedback MUX input, pot offset and noise (codes), read every tick.
+        self._sensors = [(axis, mux, self._axis_params[name]["offset_codes"], self._axis_params[name]["noise_codes"])
+                         for axis, mux, name in zip(self.axes, self._mux, AXES)]
         self.reset()
 
     def reset(self) -> None:
@@ -131,9 +134,12 @@ class RobotPlant:
         """
         if interval_s != self._interval_s:
             self._set_interval(interval_s)
-        self._fire_faults()
+        if self._armed or self._active:
+            self._fire_faults()
         a1, a2, a3 = self.axes
-        c1, c2, c3 = (gain * float(code) + shift for (gain, shift), code in zip(self._dac_map, dac_codes[:3]))
+        (g1, s1), (g2, s2), (g3, s3) = self._dac_map
+        d1, d2, d3 = dac_codes[:3].tolist()
+        c1, c2, c3 = g1 * d1 + s1, g2 * d2 + s2, g3 * d3 + s3
         self._update_configuration()
         g = self._glob
         rated, j12, h = g["supply_pa"], self._j12, self._interval_s / self._n_sub
@@ -167,14 +173,12 @@ class RobotPlant:
         g = self._glob
         walk = g["drift_codes_per_sqrt_s"] * math.sqrt(self._interval_s)
         rate, spike = g["noise_spike_rate"], g["noise_spike_codes"]
-        out = self._out
-        for i, (axis, name) in enumerate(zip(self.axes, AXES)):
-            p = self._axis_params[name]
-            self._drift[i] += walk * gauss[3 + i]
+        out, drift = self._out, self._drift
+        for i, (axis, mux, offset, noise) in enumerate(self._sensors):
+            drift[i] += walk * gauss[3 + i]
             u = uniform[i]
             glitch = spike if u < 0.5 * rate else (-spike if u < rate else 0.0)
-            out[self._mux[i]] = (axis.code_of(axis.x) + axis.slip_codes + p["offset_codes"] + self._drift[i]
-                                 + p["noise_codes"] * gauss[i] + glitch)
+            out[mux] = axis.code_of(axis.x) + axis.slip_codes + offset + drift[i] + noise * gauss[i] + glitch
         return out.copy()
 
     def inject_fault(self, name: str, params: Mapping[str, Any]) -> None:
