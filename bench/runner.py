@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -23,7 +24,8 @@ import numpy as np
 
 from bench.procedures.base import CycleData, CyclePlan, Procedure
 from bench.session import RigSession, safe_stop
-from bench.validation import ValidationOptions, spike_limits, spike_samples, stuck_valve_axes
+from bench.validation import (ValidationOptions, reference_disagreement, spike_limits, spike_samples,
+                             stick_allowance, stuck_valve_axes, valve_strays)
 from drivers.errors import BadValue, BenchError, FrameLost, MuxSlip
 from drivers.frames import SLOTS_PER_BLOCK, ClockMode
 from drivers.scan import Scan
@@ -64,6 +66,9 @@ class RunState:
     test can compare it with the moment it killed a rig process)."""
     good_ticks: list[list[int]] = field(default_factory=list)
     """Scan ticks delivered to the procedure as good, as merged ``[first, last]`` ranges."""
+    sticks: int = 0
+    """Stuck valves found: runs of consecutive cycles found stuck count once (a closed loop
+    can take a cycle or two to settle after a stick, which the test sees too)."""
 
 
 class Runner:
@@ -89,6 +94,7 @@ class Runner:
         self._resume = threading.Event()
         self._resume.set()
         self._last_scan = session.first_scan  # the newest good scan, for closed-loop control
+        self._held_row = np.array([dac.safe_code for dac, _ in session.profile.axes])  # the command in force
         profile = session.profile
         self._axes = profile.axes
         self._dac_index = [dac.index for dac, _ in self._axes]
@@ -99,11 +105,15 @@ class Runner:
         except ValueError as exc:
             raise BadValue("scan list", names, "every axis's feedback channel scanned") from exc
         self._spike_limits = spike_limits(profile, session.iface.interval_s, self.options.validation)
-        # The valve test's references: the last two complete open-loop cycles found sound
-        # (command on the feedback scale, feedback), never the run's first.
+        # The valve test's references: the last two complete cycles found sound (command on
+        # the feedback scale, feedback), never the run's first.
         self._references: list[tuple[np.ndarray, np.ndarray]] = []
         self._seen_complete = False
         self._suspect: tuple[np.ndarray, np.ndarray] | None = None  # the last cycle found stuck
+        # Per axis, the disagreement of each of the last reference pairs (codes).
+        self._spreads: deque[np.ndarray] = deque(maxlen=self.options.validation.stick_history)
+        self._stray_ratio: float | None = None  # the last tested cycle's largest stray / allowance
+        self._overruns_seen = 0  # the node's overrun count at the last validation
 
     # --- operator actions (thread-safe) ------------------------------------------------------
     def request_stop(self) -> None:
@@ -176,7 +186,8 @@ class Runner:
                "link": iface.counters.as_dict()}
         injected = node.fault_counts() if node is not None else None
         blocks = -(-len(iface.channels) // SLOTS_PER_BLOCK)
-        out["faults"] = fault_report(injected, out["link"], s.faults, s.stopped_by, blocks)
+        found = {**s.faults, "valve-stick": s.sticks} if s.sticks else s.faults
+        out["faults"] = fault_report(injected, out["link"], found, s.stopped_by, blocks)
         if s.stopped_by is not None:
             out["stopped_by"], out["stopped_at_monotonic_s"] = s.stopped_by, s.stopped_at
         if node is not None:
@@ -185,13 +196,16 @@ class Runner:
             out["bad_samples_basis"] = "embedded rig: ticks it spoiled against ticks delivered as good"
         else:
             out["bad_samples_logged"] = None
-            out["bad_samples_basis"] = "not counted: the rig is in another process, which keeps its spoiled ticks"
+            out["bad_samples_basis"] = ("not counted here: the rig is in another process, which keeps its spoiled "
+                                        "ticks (bench rig serve --fault-record PATH writes them at its stop; "
+                                        "bench.runner.logged_good_ticks reads this run's log for the comparison)")
         return out
 
     def _one_cycle(self, cycle: int) -> None:
         iface = self.session.iface
         plan = self.procedure.plan_cycle(cycle)
         first_tick = iface.tick
+        before, held = self._last_scan, self._held_row
         if plan.table is not None:
             command = self._checked(np.asarray(plan.table), cycle)
             result = iface.stream(self._dac_rows(command), self.options.window, abort=self._estop.is_set)
@@ -200,19 +214,26 @@ class Runner:
             command, scans, faults = self._closed_loop(plan, cycle)
         n_done = sum(s is not None for s in scans)
         self.state.ticks += len(scans)
+        if len(command):
+            self._held_row = command[-1]
         for i, scan in enumerate(scans):
             if scan is not None:
                 self._last_scan = scan
                 self._log_sample(cycle, command[i], scan)
         adc = np.array([s.codes for s in scans]) if scans and n_done == len(scans) else None
+        self._stray_ratio = None
         if adc is not None and not faults:
-            faults = self._validate(plan, command, adc[:, self._feedback])
+            # The scan and the command just before the cycle, when they lead straight into it.
+            prior = (held, before.codes[self._feedback]) if before.tick == scans[0].tick - 1 else None
+            faults = self._validate(plan, command, adc[:, self._feedback], prior)
         for exc in faults:
             kind = "mux_slip" if isinstance(exc, MuxSlip) else getattr(exc, "kind", type(exc).__name__)
             self.state.faults[kind] = self.state.faults.get(kind, 0) + 1
             self._event("fault", str(exc), {"kind": kind, "cycle": cycle})
         summary: dict[str, Any] = {"cycle": cycle, "t": (first_tick + len(scans)) * iface.interval_s,
                                    "ticks": len(scans), "first_tick": first_tick}
+        if self._stray_ratio is not None:
+            summary["valve_stray_ratio"] = self._stray_ratio  # the stuck-valve test's margin: < 1 passed
         if faults or n_done < len(scans):
             self.state.repeats += 1
             summary["verdict"] = "repeat" if not self._estop.is_set() else "aborted"
@@ -238,44 +259,78 @@ class Runner:
         if self.on_cycle is not None:
             self.on_cycle(self.state, summary)
 
-    def _validate(self, plan: CyclePlan, command: np.ndarray, feedback: np.ndarray) -> list[BenchError]:
+    def _validate(self, plan: CyclePlan, command: np.ndarray, feedback: np.ndarray,
+                  prior: tuple[np.ndarray, np.ndarray] | None = None) -> list[BenchError]:
         """What `bench.validation` finds wrong with a complete cycle, as faults that spoil it.
 
-        The stuck-valve test compares an open-loop cycle with the two previous sound complete
-        ones, so it applies from the fourth complete cycle on (the first is never a reference).
+        ``prior`` is the command row in force and the feedback scanned just before the cycle:
+        the spike test sees the cycle's first samples against them, so the step from the safe
+        codes into a motion that starts elsewhere (the first cycle) is a step of the command,
+        however late a realtime clock lets it land.
+
+        The stuck-valve test compares a cycle with the two previous sound complete ones, so it
+        applies from the fourth complete cycle on (the first is never a reference). It tests
+        open-loop and closed-loop cycles alike: its loop model relates what was sent to what
+        came back, whoever chose the command.
         """
         v = self.options.validation
         found: list[BenchError] = []
-        # What the response should follow: a closed-loop command answers the feedback (a spike
-        # too), so only an open-loop table can excuse a jump or define a stuck valve.
-        wanted = self._on_feedback_scale(command) if plan.table is not None else None
+        sent = self._on_feedback_scale(command)
         if v.check_spikes:
             names = [adc.name for _, adc in self._axes]
-            found += [SpoiledCycle("spike", f"sensor spike on {names[axis]} at sample {row}: its second difference "
-                                            "is beyond what the axis can do and the cycle's noise")
-                      for row, axis in spike_samples(feedback, self._spike_limits, v.spike_noise_factor,
-                                                     wanted, v.spike_command_gain,
-                                                     v.spike_command_deadband_codes)]
-        if plan.table is not None and v.check_stuck_valve and not found:  # a spike moves the response too
+            # What the response should follow: a closed-loop command answers the feedback (a
+            # spike too), so only an open-loop table can excuse a jump.
+            seen, wanted, lead = feedback, (sent if plan.table is not None else None), 0
+            if prior is not None:
+                lead, seen = 1, np.vstack([prior[1], feedback])
+                if wanted is not None:
+                    wanted = np.vstack([self._on_feedback_scale(np.asarray(prior[0])[None]), wanted])
+            found += [SpoiledCycle("spike", f"sensor spike on {names[axis]} at sample {max(row - lead, 0)}: its second "
+                                            "difference is beyond what the axis can do and the cycle's noise")
+                      for row, axis in spike_samples(seen, self._spike_limits, v.spike_noise_factor, wanted,
+                                                     v.spike_command_gain, v.spike_command_deadband_codes)]
+        # A closed-loop command that missed its realtime tick (the node counts an overrun and
+        # holds the code before) changes the response as much as a stick: selftune's cycles
+        # start on a step of its reference, where the runner's pause between cycles can make
+        # the first command late. Such a cycle is neither tested nor a reference. (Open-loop
+        # tables miss ticks only in the dwell between cycles, where the held code is the same.)
+        heartbeat = self.session.iface.heartbeat
+        overruns = heartbeat.overruns if heartbeat is not None else 0
+        late = plan.table is None and overruns != self._overruns_seen
+        self._overruns_seen = overruns
+        if v.check_stuck_valve and not found and not late:  # a spike moves the response too
             names = [dac.name for dac, _ in self._axes]
-            # Stuck only against both references: a reference with a stick nobody saw yet does
-            # not make every later cycle look stuck.
-            per_ref = [dict(stuck_valve_axes(wanted, feedback, *ref, v)) for ref in self._references]
-            axes = [(a, x) for a, x in per_ref[0].items() if a in per_ref[1]] if len(per_ref) == 2 else []
-            if axes and self._suspect is not None and not stuck_valve_axes(wanted, feedback, *self._suspect, v):
-                # The same answer twice running is no stick (a stick is a passing event): the
-                # plant moved on from the references (a saturating speed-up, a load change), so
-                # the last two cycles become the references instead of stopping the run.
-                axes, self._references = [], [self._suspect]
-            self._suspect = (wanted, feedback) if axes else None
+            axes: list[tuple[int, float]] = []
+            if len(self._references) == 2 and self._spreads:
+                # How loosely this rig repeats: the disagreements of recent reference pairs.
+                allowance = stick_allowance(self._spreads, v, retimed=len(sent) != len(self._references[-1][0]))
+                closed = plan.table is None
+                strays = valve_strays(sent, feedback, self._references, v, closed)
+                if strays is not None:
+                    self._stray_ratio = round(float(np.max(strays / allowance)), 2)
+                    axes = [(int(j), round(float(strays[j]), 1)) for j in np.flatnonzero(strays > allowance)]
+                if axes and self._suspect is not None and not stuck_valve_axes(sent, feedback, [self._suspect], v,
+                                                                                allowance, closed):
+                    # The same answer twice running is no stick (a stick is a passing event): the
+                    # plant moved on from the references (a load change, a real plant change),
+                    # so the last two cycles become the references instead of stopping the run.
+                    axes, self._references = [], [self._suspect]
+            if axes and self._suspect is None:
+                self.state.sticks += 1
+            self._suspect = (sent, feedback) if axes else None
             # One finding per cycle: a stuck spool also shakes the axes sharing its supply.
-            stuck = [SpoiledCycle("valve-stick", "stuck valve: the response moved more than the command since the "
-                                                 "reference cycles, by " + ", ".join(f"{x:g} feedback codes on {names[a]}"
-                                                                                     for a, x in axes))] if axes else []
+            stuck = [SpoiledCycle("valve-stick", "stuck valve: the response strayed from the command → response "
+                                                 "relation of the reference cycles by "
+                                                 + ", ".join(f"{x:g} feedback codes on {names[a]}" for a, x in axes))
+                     ] if axes else []
             # The first complete cycle starts from the safe state, not from the end of the motion,
             # so it is no fair reference (the robot's differs by up to 11 codes from the next).
             if self._seen_complete and not stuck:
-                self._references = [*self._references[-1:], (wanted, feedback)]
+                self._references = [*self._references[-1:], (sent, feedback)]
+                if len(self._references) == 2:
+                    spread = reference_disagreement(self._references, v)
+                    if np.all(np.isfinite(spread)):  # two experiments say nothing about repeating one
+                        self._spreads.append(spread)
             self._seen_complete = True
             found += stuck
         return found
@@ -358,7 +413,8 @@ class Runner:
         Plain Python on a few numbers: at several thousand ticks a second the numpy calls of
         the table check would cost more than the bus does.
         """
-        codes = list(np.ravel(codes)) if not isinstance(codes, (list, tuple)) else codes
+        # tolist(): numpy scalars become Python numbers in one C call (5 µs a tick less).
+        codes = np.ravel(codes).tolist() if not isinstance(codes, (list, tuple)) else codes
         if len(codes) != len(self._axes):
             raise BadValue(f"cycle {cycle} tick {i} command", codes, f"{len(self._axes)} codes, one per axis")
         out = []
@@ -416,7 +472,8 @@ def fault_report(injected: dict[str, int] | None, link: dict[str, int], spoiled:
         injected: the embedded node's `fault_counts()` (None for a rig in another process:
             then ``injected`` is None and faults are listed as detected).
         link: the driver's `LinkCounters` as a dict.
-        spoiled: the runner's counts of spoiling faults by kind (``spike``, ``valve-stick``).
+        spoiled: the runner's counts of spoiling faults by kind (``spike``: cycles; ``valve-stick``:
+            sticks, `RunState.sticks`).
         stopped_by: the error type that ended the run, or None.
         blocks_per_scan: CAN frames per scan (a duplicated scan counts each of its frames).
 
@@ -455,6 +512,34 @@ def bad_samples(corrupted: dict[str, list[int]], good: list[list[int]]) -> int:
             i = np.searchsorted(starts, t, side="right") - 1
             total += int(np.sum((i >= 0) & (t <= ends[np.maximum(i, 0)])))
     return total
+
+
+SPOILED_VERDICTS = ("repeat", "aborted")
+"""Cycle verdicts of the runner's spoiled cycles: logged as the record of what happened, never
+delivered to the procedure. Every other verdict is the procedure's, on data it was given."""
+
+
+def logged_good_ticks(sample_cycles: np.ndarray, sample_ticks: np.ndarray,
+                      cycle_verdicts: dict[int, str]) -> list[list[int]]:
+    """The scan ticks a run log holds as good data, as merged ``[first, last]`` ranges.
+
+    For a rig in another process, whose spoiled ticks the run cannot know: with the rig's
+    fault record (``bench rig serve --fault-record``), ``bad_samples(record["corrupted_ticks"],
+    logged_good_ticks(...))`` counts the samples logged as good that a fault spoiled.
+
+    Args:
+        sample_cycles, sample_ticks: each logged sample's cycle and scan tick (the log's
+            ``/bench/sample`` ``cycle`` and ``tick`` columns).
+        cycle_verdicts: each cycle's verdict (``/bench/cycle``); a sample of a cycle with
+            none (one cut short) or a `SPOILED_VERDICTS` one is not good.
+    """
+    good = np.array([cycle_verdicts.get(int(c), "repeat") not in SPOILED_VERDICTS for c in sample_cycles], dtype=bool)
+    ticks = np.unique(np.asarray(sample_ticks, dtype=np.int64)[good])
+    if ticks.size == 0:
+        return []
+    breaks = np.flatnonzero(np.diff(ticks) > 1)
+    starts, ends = np.r_[ticks[0], ticks[breaks + 1]], np.r_[ticks[breaks], ticks[-1]]
+    return [[int(a), int(b)] for a, b in zip(starts, ends)]
 
 
 class SpoiledCycle(BenchError):

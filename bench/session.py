@@ -21,6 +21,7 @@ from typing import Any
 
 import drivers
 from drivers.errors import BenchError, LinkTimeout, RigFault
+from drivers.face import Identity, profile_crc
 from drivers.interface import CanInterface
 from drivers.profile import RigProfile
 from drivers.scan import Scan
@@ -28,6 +29,7 @@ from drivers.transports import split_url
 from virtual_rig.node import RigNode
 from virtual_rig.plants import make_plant
 from virtual_rig.profiles import load_profile
+from virtual_rig.profiles import shipped as shipped_profiles
 
 EMBEDDED = "virtual"
 _channel_ids = itertools.count()
@@ -115,7 +117,7 @@ def open_rig(rig: str | RigProfile = "demo", transport: str = EMBEDDED, *, seed:
     iface = None
     try:
         iface = drivers.connect(url, profile, node=node, timeout_s=timeout_s)
-        iface.identify()
+        check_identity(iface.system.identify(), profile, url)
         iface.mux.configure([a.name for a in profile.adcs] if channels is None else channels)
         iface.clock.configure(profile.sample_interval_s if interval_s is None else interval_s, mode)
         first = iface.clock.start()
@@ -139,12 +141,23 @@ def safe_stop(iface: CanInterface) -> None:
 
 @contextmanager
 def rig_process(rig: str = "demo", transport: str = "udp_multicast", *, seed: int = 0, node: int = 1,
-                faults: Iterable[str] = (), ready_timeout_s: float = 20.0) -> Iterator[subprocess.Popen]:
-    """A `bench rig serve` in its own process; yields once the node answers IDENTIFY.
+                faults: Iterable[str] = (), ready_timeout_s: float = 20.0,
+                fault_record: str | os.PathLike[str] | None = None) -> Iterator[subprocess.Popen]:
+    """A `bench rig serve` in its own process; yields once the node answers IDENTIFY as ``rig``.
 
     The process is stopped with SIGTERM on exit (killed if it does not stop), whatever happens.
+    With ``fault_record``, a clean stop leaves the node's fault record there (``bench rig
+    serve --fault-record``): what it injected and which scan ticks it spoiled.
+
+    Raises:
+        RigFault: the process exited, or a node on ``transport`` answers as another profile
+            (at once: waiting would not change it).
+        LinkTimeout: no answer within ``ready_timeout_s``.
     """
-    proc = _serve_process(rig, ["--transport", transport, "--node", str(node)], seed, faults)
+    where = ["--transport", transport, "--node", str(node)]
+    if fault_record is not None:
+        where += ["--fault-record", os.fspath(fault_record)]
+    proc = _serve_process(rig, where, seed, faults)
     try:
         _wait_ready(proc, resolve_profile(rig), transport, node, ready_timeout_s)
         yield proc
@@ -198,7 +211,22 @@ def _announced_url(proc: subprocess.Popen, timeout_s: float) -> str:
     return line.decode().split(" on ", 1)[1].split()[0]
 
 
+def check_identity(identity: Identity, profile: RigProfile, where: str) -> None:
+    """Refuse a node that serves another rig profile than ``profile``, naming both.
+
+    Raises:
+        RigFault: the node's profile identity is not ``profile``'s; the message names the
+            profile it serves when that is a shipped one.
+    """
+    if identity.profile_crc != profile_crc(profile):
+        served = {profile_crc(load_profile(name)): name for name in shipped_profiles()}.get(identity.profile_crc)
+        what = f"rig profile {served!r}" if served else f"an unknown rig profile (identity {identity.profile_crc:#08x})"
+        raise RigFault(f"node {identity.node} on {where} serves {what}, not {profile.name!r}: "
+                       f"start it with --rig {profile.name} or open it with --rig {served or 'its profile'}")
+
+
 def _wait_ready(proc: subprocess.Popen, profile: RigProfile, transport: str, node: int, timeout_s: float) -> None:
+    """Until the node answers IDENTIFY as ``profile``; at once when it answers as another profile."""
     deadline = time.monotonic() + timeout_s
     with drivers.connect(transport, profile, node=node, timeout_s=0.2) as iface:
         while True:
@@ -206,8 +234,10 @@ def _wait_ready(proc: subprocess.Popen, profile: RigProfile, transport: str, nod
                 err = proc.stderr.read().decode(errors="replace") if proc.stderr else ""
                 raise RigFault(f"rig process exited with code {proc.returncode}: {err.strip()[-500:]}")
             try:
-                iface.identify()
-                return
+                identity = iface.system.identify()
             except (LinkTimeout, RigFault):  # not serving yet: no answer, no heartbeat
                 if time.monotonic() > deadline:
                     raise
+                continue
+            check_identity(identity, profile, transport)  # an answer: the wrong profile will not change
+            return

@@ -10,15 +10,25 @@ The driver already keeps slipped, lost and late scans out of the data. Two fault
   slope the axis can make in one interval — its profile ``max_acceleration`` as codes per
   interval² — plus a margin in codes for noise. Every sample of a cycle of ≥ 3 samples
   enters at least one second difference, so a spike at either end is caught too.
-- a **sticking valve** — the spool freezes and the axis runs on (or stops) against the
-  command. `stuck_valve_axes` compares the cycle with the cycle before it: a stable loop
-  driven by a command that moved by at most ``Δc`` codes anywhere answers with a response
-  that moves by about as much, never by much more; a frozen spool moves the response by
-  tens of codes while the command did not change. It only applies to open-loop cycles of
-  the same length (play, learn). The runner compares each cycle with the two previous
-  complete cycles found sound, never with the run's first (which starts from the safe
-  state), and calls a valve stuck only when both comparisons say so — so the test applies
-  from the fourth complete cycle on, and a stick in the second or third is not seen.
+- a **sticking valve** — the spool freezes for a moment (``valve-stick``), so the flow stops
+  answering the loop's error: the axis runs on at the frozen opening, or stands, while its
+  command asks for something else, and recovers once the spool moves again. Within one
+  cycle that looks like the axis's own non-linearities (flow saturation, friction judder,
+  a stiction break-away), so `stuck_valve_axes` compares the cycle's *command → response
+  relation* with the last two sound cycles of the same experiment: a linear model of each
+  axis's loop (ARX, fitted on the newest reference) predicts the response from the
+  command; what it cannot explain — the residual — is the same from one sound cycle to the
+  next (the loop's non-linearity at the same place of the same motion), while a stuck spool
+  adds a bump of its own. The residuals are compared row by row (rows of a re-timed
+  segment, as speed-up makes them, are matched in proportion), smoothed over a few samples
+  (friction judder), and a finding needs the bump against both references, beyond a margin
+  plus how loosely the rig has repeated lately (`stick_allowance`). Because the model
+  carries the command, the test holds when the command changes between cycles: a learning
+  update, a re-timed table (flow saturation in the last speed-up cycles is a residual that
+  grows from cycle to cycle, which the allowance follows), a closed loop's answer
+  (selftune) — but not across different experiments (a frequency sweep), which it
+  recognises and leaves alone. The runner never uses the run's first cycle (it starts from
+  the safe state) as a reference, so the test applies from the fourth complete cycle on.
 
 Both are pure functions on arrays; the runner applies them and owns what follows (the cycle
 is repeated and the finding logged as an event). The thresholds are data
@@ -27,9 +37,11 @@ is repeated and the finding logged as an event). The thresholds are data
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.signal
 
 from drivers.errors import BadValue
 from drivers.profile import RigProfile
@@ -49,18 +61,38 @@ class ValidationOptions:
             glitches (Vernon ch. 8.4.4) give at most 10. A spike is found when it is larger than
             about the limit term + 24 codes: the plants' default 40-code spike is, on robot and
             mill; a 5-code slip is not told from noise by this test.
-        stick_margin_codes: allowance for the cycle-to-cycle change of the response beyond the
-            change of the command, feedback codes. 10 codes: after the first cycle, a repeated
-            cycle of a shipped motion repeats within 8 codes on the robot (7 typical: noise,
-            drift, quantisation, a natural 5-code glitch) and 5 on demo and mill; a spool stuck
-            for the plants' default 20 ticks during a move shifts the response by 6–45 codes
-            (robot vernon-6.14, mill-square), so the larger shifts are found and shifts under
-            ~10 codes (about 24 µm of mill gap) are not. A stick while the axis stands still
-            changes nothing and is not seen — and then spoils nothing.
-        stick_window: samples either side over which the command's change allows the response
-            to change (the loop's lag and settling). 25: a quarter second on the robot, more
-            than its slowest axis takes to follow a step; a learning change on one segment then
-            does not hide a stick in another.
+        stick_margin_codes: how far a cycle's smoothed loop residual may stray from both
+            references' before a valve is called stuck, feedback codes, on top of
+            ``stick_reference_factor`` × how loosely the rig repeats (`stick_allowance`). 3
+            codes, with the factor 2 and ``stick_history`` 8: over the no-false-finding sweep
+            (``python tests/test_campaign_faults.py --clean``: every shipped motion and load
+            case, the loaded robot learning at rise 2.0/1.5/1.26 s and speeding up into
+            saturation, 3 seeds, realtime runs; 682 tested cycles) the largest stray was 0.72
+            of its allowance (0.62 in lockstep), while of 86 sticks placed across play,
+            speed-up and selftune cycles (``--sticks``) 38 of the 42 that changed the response
+            by 20 codes or more were found (the 4 others at the end of the saturated speed-up
+            rise, where saturation and stick look alike), 13 of 14 of 15–20 codes and 16 of 18
+            of 10–15 codes.
+        stick_reference_factor: how many times the rig's recent disagreement between sound
+            cycles (`reference_disagreement` of the last ``stick_history`` reference pairs) is
+            added to the margin: a rig that repeats loosely — the robot's friction
+            break-away, a speed-up nearing saturation — earns a wider allowance, the quiet
+            mill a narrow one (its sticks change ~10 codes).
+        stick_history: reference pairs whose disagreement the runner remembers, cycles: one
+            pair is a poor sample of a rig's bursts (a stiction break-away a tick early),
+            eight cover a few of them.
+        stick_window: samples over which the residual difference is averaged before it is
+            judged. 9: the loaded robot's friction judder on its gravity-aided fall (period ~9
+            samples at 10 ms, ±15 codes between cycles) averages out, while a 20-tick stick's
+            bump (it grows over the stick and lasts as long again while the loop recovers)
+            keeps most of its height.
+        stick_repeat_ratio: the cycle and its references are one experiment — and tested —
+            when each command table differs from the newest reference's (rows matched) by at
+            most this fraction of its own variation (RMS over the whole table against RMS about
+            its mean). 1.0: a learning update, a re-timed segment and a selftune loop's answer
+            to its reference (0.4 between sound cycles; up to 1.0 when the loop answers a
+            stick) stay below it; the next frequency of a sweep (two unrelated sines: √2) does
+            not, nor does any unrelated table, on which the model of one table says nothing.
         spike_command_gain: where the command itself changes slope (a step, a chirp: the
             fidelity tests' tables), the bound grows by this many times the command's own
             |second difference| nearby (`spike_samples`); 4 covers the robot's resonant
@@ -80,8 +112,11 @@ class ValidationOptions:
     """
 
     spike_margin_codes: float = 24.0
-    stick_margin_codes: float = 10.0
-    stick_window: int = 25
+    stick_margin_codes: float = 3.0
+    stick_reference_factor: float = 2.0
+    stick_history: int = 8
+    stick_window: int = 9
+    stick_repeat_ratio: float = 1.0
     spike_command_gain: float = 4.0
     spike_command_deadband_codes: float = 12.0
     spike_noise_factor: float = 8.0
@@ -89,13 +124,15 @@ class ValidationOptions:
     check_stuck_valve: bool = True
 
     def __post_init__(self) -> None:
-        for name in ("spike_margin_codes", "stick_margin_codes", "spike_command_gain", "spike_command_deadband_codes",
-                     "spike_noise_factor"):
+        for name in ("spike_margin_codes", "stick_margin_codes", "stick_reference_factor", "stick_repeat_ratio",
+                     "spike_command_gain", "spike_command_deadband_codes", "spike_noise_factor"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and np.isfinite(value) and value >= 0):
                 raise BadValue(f"validation {name}", value, "a finite number ≥ 0")
-        if isinstance(self.stick_window, bool) or not isinstance(self.stick_window, int) or self.stick_window < 0:
-            raise BadValue("validation stick_window", self.stick_window, "a whole number of samples ≥ 0")
+        for name in ("stick_window", "stick_history"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise BadValue(f"validation {name}", value, "a whole number ≥ 1")
 
 
 def spike_limits(profile: RigProfile, interval_s: float, options: ValidationOptions) -> np.ndarray:
@@ -173,32 +210,229 @@ def _running_max(x: np.ndarray, half: int) -> np.ndarray:
     return windows.max(axis=-1)
 
 
-def stuck_valve_axes(command: np.ndarray, response: np.ndarray, prev_command: np.ndarray | None,
-                     prev_response: np.ndarray | None, options: ValidationOptions) -> list[tuple[int, float]]:
-    """Axes whose response moved from the previous cycle by more than their command did.
+Reference = tuple[np.ndarray, np.ndarray]
+"""A sound cycle to compare with: its command (on the feedback code scale) and its feedback, codes."""
+
+MAX_RETIMING = 4 / 3
+"""Largest stretch of a re-timed span between a cycle and its reference (speed-up shortens
+its segment by 5 % a cycle by default; a sweep's next frequency is ~1.8 times faster)."""
+
+_REPEAT_FLOOR_CODES = 2.0
+"""RMS change, codes, that never makes two tables different experiments: the mill's selftune
+loop moves its command by only ±2 codes, and a code of quantisation is half of that."""
+
+_NA, _NB = 2, 3
+"""ARX orders of the loop model: two poles and three command taps (this sample and two
+before) describe a position loop's answer to its command at the sample rate well enough
+that what is left over repeats from cycle to cycle; more taps start to fit the noise."""
+
+
+def stuck_valve_axes(command: np.ndarray, response: np.ndarray, references: Sequence[Reference],
+                     options: ValidationOptions, allowance: np.ndarray | None = None,
+                     closed_loop: bool = False) -> list[tuple[int, float]]:
+    """Axes whose command → response relation strayed from the reference cycles' (a stick's bump).
 
     Args:
-        command, response: this cycle's command and feedback, codes, shape (n_samples, n_axes).
-        prev_command, prev_response: a reference cycle's, same shape; None when there is none.
-        options: the margin.
+        command, response: this cycle's command on the feedback code scale and its feedback,
+            codes, shape (n_samples, n_axes).
+        references: one or two earlier sound cycles, oldest first, each ``(command,
+            response)`` of the same width (the length may differ: a re-timed segment).
+        options: the thresholds.
+        allowance: per-axis allowance, codes; default ``stick_margin_codes`` +
+            ``stick_reference_factor`` × the references' own disagreement
+            (`reference_disagreement`). The runner passes the largest disagreement of the
+            last ``stick_history`` reference pairs instead: how loosely this rig repeats.
+        closed_loop: see `valve_strays`.
 
     Returns:
-        ``(axis, codes)`` for each axis whose response changed somewhere by more than its command
-        changed within ``stick_window`` samples plus ``stick_margin_codes``, with the largest such
-        excess over the command's change; empty when there is nothing to compare against: no reference, shapes that differ
-        (speed-up shortens the cycle), or cycles that start more than the margin apart (the
-        first cycle starts from the safe codes, the next from the end of the motion).
+        ``(axis, codes)`` for each axis whose stray (`valve_strays`) is beyond the allowance;
+        empty when the cycle is not tested.
     """
-    if prev_command is None or prev_response is None:
+    strays = valve_strays(command, response, references, options, closed_loop)
+    if strays is None:
         return []
-    arrays = [np.asarray(a, dtype=float) for a in (command, response, prev_command, prev_response)]
-    if len({a.shape for a in arrays}) != 1 or arrays[0].ndim != 2 or len(arrays[0]) == 0:
-        return []
-    c, y, pc, py = arrays
-    if np.any(np.abs(y[0] - py[0]) > options.stick_margin_codes):
-        return []  # the cycles start from different states: their transients are not comparable
-    moved = np.abs(y - py)
-    # The response may move as far as the command moved nearby (the loop's lag, ± window).
-    allowed = _running_max(np.abs(c - pc), options.stick_window) + options.stick_margin_codes
-    excess = (moved - allowed).max(axis=0)
-    return [(int(j), round(float(excess[j] + options.stick_margin_codes), 1)) for j in np.flatnonzero(excess > 0)]
+    if allowance is None:
+        own = reference_disagreement(references, options) if len(references) == 2 else 0.0
+        allowance = options.stick_margin_codes + options.stick_reference_factor * own
+    return [(int(j), round(float(strays[j]), 1)) for j in np.flatnonzero(strays > np.asarray(allowance, dtype=float))]
+
+
+def valve_strays(command: np.ndarray, response: np.ndarray, references: Sequence[Reference],
+                 options: ValidationOptions, closed_loop: bool = False) -> np.ndarray | None:
+    """Per axis, how far the cycle's loop residual strays from every reference's at one place, codes.
+
+    The newest reference's loop model (`_fit_loop`) is driven by each cycle's own command;
+    the residuals are differenced row by row (`aligned_rows`), averaged over
+    ``stick_window`` samples, and the smaller of the two references' differences is kept
+    at each sample: a finding stands against every reference at one place, so a reference
+    with a stick nobody saw does not make the next cycle look stuck.
+
+    Args:
+        command, response, references, options: as for `stuck_valve_axes`.
+        closed_loop: the command answered the feedback (a closed loop): it may differ from the
+            references' as the loop answers a stick, so only the references must be one
+            experiment.
+
+    Returns:
+        The largest stray per axis; None without references, for cycles shorter than
+        ``stick_window`` + 3 samples, and when the cycle and its references are not one
+        experiment (`aligned_rows`, ``stick_repeat_ratio``).
+    """
+    c, y = (np.asarray(a, dtype=float) for a in (command, response))
+    refs = [tuple(np.asarray(a, dtype=float) for a in ref) for ref in references]
+    w = options.stick_window
+    if not refs or c.ndim != 2 or c.shape != y.shape or len(c) < w + _NB or any(
+            r[0].shape != r[1].shape or r[0].shape[1:] != c.shape[1:] or len(r[0]) < w + _NB for r in refs):
+        return None
+    ratio = np.inf if closed_loop else options.stick_repeat_ratio
+    rows = [_matched(c, ref_c, ratio) for ref_c, _ in refs]
+    if any(r is None for r in rows) or (len(refs) == 2 and _matched(refs[1][0], refs[0][0],
+                                                                      options.stick_repeat_ratio) is None):
+        return None
+    models = _models(refs[-1])
+    residual = _loop_residual(models, c, y)
+    return np.min([np.abs(_moving_mean(residual - _at_rows(_loop_residual(models, *ref), r), w))
+                   for ref, r in zip(refs, rows)], axis=0).max(axis=0)
+
+
+def stick_allowance(spreads: Sequence[np.ndarray], options: ValidationOptions, retimed: bool = False) -> np.ndarray:
+    """Per axis, how far a cycle may stray from its references before a valve is called stuck, codes.
+
+    ``stick_margin_codes`` + ``stick_reference_factor`` × how loosely the rig has repeated:
+    the largest of ``spreads``, and for a re-timed cycle (a speed-up step) also the last one
+    extrapolated a step — each step asks more of the rig, and as flow saturation sets in
+    the disagreement between steps grows by more than a third at once (up to 2.3 times on
+    the robot's vertical axis with its hard flow limit).
+
+    Args:
+        spreads: the disagreements of recent reference pairs (`reference_disagreement`),
+            oldest first, one array per pair.
+        options: margin and factor.
+        retimed: the cycle is re-timed from its newest reference.
+    """
+    loose = np.max(spreads, axis=0)
+    if retimed and len(spreads) >= 2:
+        loose = np.maximum(loose, spreads[-1] + np.maximum(spreads[-1] - spreads[-2], 0.0))
+    return options.stick_margin_codes + options.stick_reference_factor * loose
+
+
+def reference_disagreement(references: Sequence[Reference], options: ValidationOptions) -> np.ndarray:
+    """Per axis, the largest smoothed residual difference between two reference cycles, codes.
+
+    The newest reference's loop model is applied to both (rows matched, `aligned_rows`); inf
+    on every axis when the two are not one experiment.
+
+    Args:
+        references: ``[older, newest]``, each ``(command on the feedback scale, feedback)``.
+        options: ``stick_window`` and ``stick_repeat_ratio``.
+    """
+    (old_c, old_y), (new_c, new_y) = (tuple(np.asarray(a, dtype=float) for a in ref) for ref in references)
+    rows = _matched(new_c, old_c, options.stick_repeat_ratio)
+    if rows is None or min(len(old_c), len(new_c)) < options.stick_window + _NB:
+        return np.full(new_c.shape[1], np.inf)
+    models = _models((new_c, new_y))
+    difference = _loop_residual(models, new_c, new_y) - _at_rows(_loop_residual(models, old_c, old_y), rows)
+    return np.abs(_moving_mean(difference, options.stick_window)).max(axis=0)
+
+
+def _models(reference: tuple[np.ndarray, np.ndarray]) -> list[tuple[np.ndarray, np.ndarray, float] | None]:
+    """Each axis's loop model, fitted on one reference cycle."""
+    c, y = reference
+    return [_fit_loop(c[:, j], y[:, j]) for j in range(c.shape[1])]
+
+
+def aligned_rows(command: np.ndarray, reference: np.ndarray) -> np.ndarray | None:
+    """For each row of ``command``, the (fractional) row of ``reference`` at the same place of the motion.
+
+    Tables of equal length are matched row by row. Otherwise the rows the two share at the
+    start and at the end are matched as they are, and the span between — the segment one
+    was re-timed from the other, as speed-up does — is matched in proportion; None when
+    that span is stretched by more than `MAX_RETIMING` either way (a sweep's next
+    frequency, not a speed-up step).
+
+    Args:
+        command, reference: two command tables, shape (n, axes) and (m, axes).
+    """
+    n, m = len(command), len(reference)
+    if n == m:
+        return np.arange(n, dtype=float)
+    shortest = min(n, m)
+    same_head = np.all(command[:shortest] == reference[:shortest], axis=1)
+    head = shortest if same_head.all() else int(np.argmin(same_head))
+    same_tail = np.all(command[::-1][:shortest] == reference[::-1][:shortest], axis=1)
+    tail = min(shortest - head, shortest if same_tail.all() else int(np.argmin(same_tail)))
+    span, ref_span = n - tail - head, m - tail - head
+    if min(span, ref_span) <= 0 or max(span, ref_span) > MAX_RETIMING * min(span, ref_span):
+        return None
+    k = np.arange(n, dtype=float)
+    rows = k.copy()
+    middle = (k >= head) & (k < n - tail)
+    rows[middle] = head + (k[middle] - head) * ref_span / span
+    rows[k >= n - tail] += m - n
+    return rows
+
+
+def _fit_loop(command: np.ndarray, response: np.ndarray) -> tuple[np.ndarray, np.ndarray, float] | None:
+    """The loop model of one axis, least squares: the ARX
+    ``y[k] = −a₁y[k−1] − a₂y[k−2] + b₀c[k] + b₁c[k−1] + b₂c[k−2] + d``.
+
+    Returns ``(b, a, d)``, or None when the fit is not a stable loop (then the axis is
+    compared as if the response were the command: `_loop_residual`).
+    """
+    n, p = len(response), max(_NA, _NB - 1)
+    columns = ([response[p - i:n - i] for i in range(1, _NA + 1)] + [command[p - i:n - i] for i in range(_NB)]
+               + [np.ones(n - p)])
+    theta, *_ = np.linalg.lstsq(np.array(columns).T, response[p:], rcond=None)
+    a = np.r_[1.0, -theta[:_NA]]
+    if not np.all(np.abs(np.roots(a)) < 1.0) or abs(a.sum()) < 1e-9:
+        return None
+    return theta[_NA:_NA + _NB], a, float(theta[-1])
+
+
+def _loop_residual(models: list[tuple[np.ndarray, np.ndarray, float] | None], command: np.ndarray,
+                   response: np.ndarray) -> np.ndarray:
+    """Response less each axis's model driven by the command from the measured first samples, codes."""
+    out = np.empty_like(response)
+    p = max(_NA, _NB - 1)
+    for j, model in enumerate(models):
+        c, y = command[:, j], response[:, j]
+        if model is None:
+            out[:, j] = y - c
+            continue
+        b, a, d = model
+        c0 = c[0]
+        y0 = (b.sum() * c0 + d) / a.sum()  # the model's rest at the first command
+        zi = scipy.signal.lfiltic(b, a, y[p - 1::-1] - y0, c[p - 1::-1] - c0)
+        simulated, _ = scipy.signal.lfilter(b, a, c[p:] - c0, zi=zi)
+        out[:p, j] = 0.0
+        out[p:, j] = y[p:] - y0 - simulated
+    return out
+
+
+def _at_rows(values: np.ndarray, rows: np.ndarray) -> np.ndarray:
+    """``values`` (n, m) read at fractional ``rows`` by linear interpolation, per column."""
+    if len(rows) == len(values) and np.array_equal(rows, np.arange(len(values))):
+        return values
+    index = np.arange(len(values))
+    return np.column_stack([np.interp(rows, index, values[:, j]) for j in range(values.shape[1])])
+
+
+def _matched(command: np.ndarray, reference: np.ndarray, ratio: float) -> np.ndarray | None:
+    """The rows of ``reference`` matching ``command`` (`aligned_rows`), or None when the two are not one experiment.
+
+    One experiment: the command differs from the reference's at the matched rows by at
+    most ``ratio`` × its own variation (RMS over the whole table), plus `_REPEAT_FLOOR_CODES`
+    for the code or two a small closed-loop command moves by from cycle to cycle.
+    """
+    rows = aligned_rows(command, reference)
+    if rows is None or ratio == np.inf:
+        return rows
+    change = command - _at_rows(reference, rows)
+    spread = np.sqrt(np.mean((command - command.mean(axis=0)) ** 2))
+    return rows if np.sqrt(np.mean(change ** 2)) <= ratio * spread + _REPEAT_FLOOR_CODES else None
+
+
+def _moving_mean(x: np.ndarray, w: int) -> np.ndarray:
+    """Means of ``x`` (n, m) over every ``w`` consecutive rows, per column: shape (n − w + 1, m)."""
+    total = np.cumsum(np.vstack([np.zeros((1, x.shape[1])), x]), axis=0)
+    return (total[w:] - total[:-w]) / w

@@ -1,8 +1,10 @@
 """The cycle checks of `bench.validation` and the runner's fault accounting: pure, then on clean rigs.
 
-The pure tests feed arrays; the clean-run tests play every shipped motion of each rig and
-the tuning procedures with no fault armed and require that no check fires (a false finding
-would repeat good cycles, and on every cycle stop the run).
+The pure tests feed arrays (the stuck-valve ones a simulated valve loop); the clean-run tests
+play every shipped motion of each rig, the tuning procedures and the loaded robot's load
+cases with no fault armed and require that no check fires (a false finding would repeat good
+cycles, and on every cycle stop the run). The fuller sweep is
+``python tests/test_campaign_faults.py --clean``.
 """
 
 from __future__ import annotations
@@ -17,8 +19,10 @@ import pytest
 from bench.cli import main
 from bench.runner import bad_samples, fault_report
 from bench.session import resolve_profile
-from bench.validation import ValidationOptions, spike_limits, spike_samples, stuck_valve_axes
+from bench.validation import (ValidationOptions, aligned_rows, reference_disagreement, spike_limits, spike_samples,
+                              stick_allowance, stuck_valve_axes, valve_strays)
 from drivers.errors import BadValue
+from logs.reader import RunReader
 
 OPTIONS = ValidationOptions()
 
@@ -78,35 +82,100 @@ def test_spike_input_of_the_wrong_shape_is_refused():
 
 # --- stuck valve --------------------------------------------------------------------------------
 
-def test_a_response_that_moved_more_than_its_command_is_a_stuck_valve():
-    c = smooth_move(seed=0)
-    y = c - 3
-    stuck = y.copy()
-    stuck[80:100, 1] += np.linspace(0, 30, 20)  # the axis ran on while the spool was frozen
-    assert stuck_valve_axes(c, stuck, c, y, OPTIONS) == [(1, 30.0)]
-    assert stuck_valve_axes(c, y + 2, c, y, OPTIONS) == []
+def table(n: int = 300, rise: int = 150, start: int = 1000, size: float = 400.0) -> np.ndarray:
+    """Two axes: a dwell of 50 samples, a quintic move of ``rise`` samples, a dwell; (n, 2) codes."""
+    s = np.clip((np.arange(n) - 50) / rise, 0.0, 1.0)
+    path = start + size * (10 * s**3 - 15 * s**4 + 6 * s**5)
+    return np.round(np.column_stack([path, 2 * start - path]))
 
 
-def test_a_learning_change_allows_the_response_to_follow_it_nearby_only():
-    c = smooth_move(seed=0)
-    y = c - 3
-    changed = c.copy()
-    changed[40:60, 0] += 25  # a learning change on one segment ...
-    assert stuck_valve_axes(changed, y + (changed - c), c, y, OPTIONS) == []
-    moved = y + (changed - c)
-    moved[150:170, 0] += 25  # ... does not excuse a move far from it
-    assert [axis for axis, _ in stuck_valve_axes(changed, moved, c, y, OPTIONS)] == [0]
+def loop(command: np.ndarray, seed: int, stuck: tuple[int, int] | None = None, gain: float = 0.15,
+         max_rate: float = 1e9) -> np.ndarray:
+    """A proportional valve loop on each axis: the axis moves ``gain`` × its error a sample, at most
+    ``max_rate`` codes (flow saturation), with 1 code of sensor noise. While ``stuck`` (rows
+    [first, last)) the spool holds: the axis runs on at the rate it had."""
+    rng = np.random.default_rng(seed)
+    x = np.empty(command.shape)
+    x[0], rate = command[0], np.zeros(command.shape[1])
+    for k in range(1, len(command)):
+        if stuck is None or not stuck[0] <= k < stuck[1]:
+            rate = np.clip(gain * (command[k - 1] - x[k - 1]), -max_rate, max_rate)
+        x[k] = x[k - 1] + rate
+    return np.round(x + rng.normal(0.0, 1.0, x.shape))
 
 
-def test_no_reference_or_another_shape_or_start_means_no_finding():
-    c = smooth_move()
-    assert stuck_valve_axes(c, c + 50, None, None, OPTIONS) == []
-    assert stuck_valve_axes(c, c + 50, c[:-1], c[:-1], OPTIONS) == []
-    assert stuck_valve_axes(c, c + 50, c, c, OPTIONS) == []  # starts 50 codes apart
+def cycles(command: np.ndarray, seeds=(1, 2), **kw) -> list[tuple[np.ndarray, np.ndarray]]:
+    return [(command, loop(command, seed, **kw)) for seed in seeds]
+
+
+def test_a_stuck_spool_is_found_on_its_axis_and_a_sound_repeat_is_not():
+    c = table()
+    refs = cycles(c)
+    assert stuck_valve_axes(c, loop(c, 3), refs, OPTIONS) == []
+    found = stuck_valve_axes(c, loop(c, 3, stuck=(90, 110)), refs, OPTIONS)
+    assert [axis for axis, _ in found] == [0, 1] and all(x > 10 for _, x in found)
+    # The spool held in a dwell changes nothing, and nothing is found.
+    assert stuck_valve_axes(c, loop(c, 3, stuck=(250, 270)), refs, OPTIONS) == []
+
+
+def test_a_learning_change_of_the_command_is_carried_by_the_loop_model():
+    c = table()
+    learnt = c.copy()
+    learnt[80:120, 0] += np.round(20 * np.sin(np.linspace(0, np.pi, 40)))  # an update on one segment
+    refs = cycles(c)
+    assert stuck_valve_axes(learnt, loop(learnt, 3), refs, OPTIONS) == []
+    found = stuck_valve_axes(learnt, loop(learnt, 3, stuck=(150, 170)), refs, OPTIONS)
+    assert 0 in [axis for axis, _ in found]
+
+
+def test_a_retimed_segment_is_matched_in_proportion_and_saturation_is_no_stick():
+    slow, fast = table(rise=150, n=300), table(rise=140, n=290)  # a speed-up step: the move 1/15 faster
+    rows = aligned_rows(fast, slow)
+    assert rows[:50].tolist() == list(range(50)) and rows[-100:].tolist() == list(range(200, 300))
+    assert rows[50 + 70] == pytest.approx(50 + 75, abs=0.5)
+    middle = table(rise=145, n=295)
+    refs = [(slow, loop(slow, 1, max_rate=4.0)), (middle, loop(middle, 2, max_rate=4.0))]
+    assert stuck_valve_axes(fast, loop(fast, 3, max_rate=4.0), refs, OPTIONS) == []  # flow saturated a little more
+    assert stuck_valve_axes(fast, loop(fast, 3, max_rate=4.0, stuck=(80, 100)), refs, OPTIONS) != []
+
+
+def test_another_experiment_is_not_tested_and_a_closed_loop_answer_is():
+    n = np.arange(300)
+    sine = lambda hz: np.round(np.column_stack([2000 + 200 * np.sin(2 * np.pi * hz * n / 100)] * 2))  # noqa: E731
+    refs = cycles(sine(1.0), seeds=(1, 2))
+    assert valve_strays(sine(2.0), loop(sine(2.0), 3), refs, OPTIONS) is None
+    assert np.isinf(reference_disagreement([(sine(1.0), refs[0][1]), (sine(2.0), loop(sine(2.0), 2))], OPTIONS)).all()
+    c = table()
+    answer = c[::-1].copy()  # as unlike the references' command as a loop answering a stick may make it
+    assert valve_strays(answer, loop(answer, 3), cycles(c), OPTIONS) is None
+    assert valve_strays(answer, loop(answer, 3), cycles(c), OPTIONS, closed_loop=True) is not None
+
+
+def test_the_allowance_grows_with_the_references_own_disagreement():
+    c = table()
+    refs = cycles(c)
+    own = reference_disagreement(refs, OPTIONS)
+    assert np.all(own > 0) and np.all(own < 3)  # two sound cycles of a 1-code-noise loop
+    stray = valve_strays(c, loop(c, 3, stuck=(90, 110)), refs, OPTIONS)
+    loose = OPTIONS.stick_margin_codes + OPTIONS.stick_reference_factor * np.full(2, stray.max())
+    assert stuck_valve_axes(c, loop(c, 3, stuck=(90, 110)), refs, OPTIONS, allowance=loose) == []
+
+
+def test_the_allowance_follows_a_disagreement_that_grows_between_retimed_cycles():
+    spreads = [np.array([2.0, 1.0]), np.array([4.0, 1.0])]  # a speed-up nearing saturation on axis 0
+    margin, factor = OPTIONS.stick_margin_codes, OPTIONS.stick_reference_factor
+    assert stick_allowance(spreads, OPTIONS).tolist() == [margin + factor * 4, margin + factor * 1]
+    assert stick_allowance(spreads, OPTIONS, retimed=True).tolist() == [margin + factor * 6, margin + factor * 1]
+
+
+def test_no_reference_or_too_short_a_cycle_means_no_finding():
+    c = table()
+    assert stuck_valve_axes(c, loop(c, 3, stuck=(90, 110)), [], OPTIONS) == []
+    assert valve_strays(c[:5], c[:5], cycles(c[:5]), OPTIONS) is None
 
 
 @pytest.mark.parametrize("field,value", [("spike_margin_codes", -1.0), ("stick_margin_codes", float("nan")),
-                                         ("stick_window", 2.5), ("spike_noise_factor", "8")])
+                                         ("stick_window", 2.5), ("stick_history", 0), ("spike_noise_factor", "8")])
 def test_bad_thresholds_are_refused_by_name(field, value):
     with pytest.raises(BadValue, match=field):
         ValidationOptions(**{field: value})
@@ -152,6 +221,12 @@ def test_clean_play_of_every_shipped_motion_finds_nothing(rig, motion, tmp_path)
     assert result["cycles_attempted"] == 6 and result["bad_samples_logged"] == 0
 
 
+def _valve_margins(tmp_path) -> list[float]:
+    """The stuck-valve test's stray / allowance of every cycle it tested, from the log read back."""
+    with RunReader(tmp_path / "clean.mcap") as reader:
+        return [c["valve_stray_ratio"] for c in reader.cycles() if "valve_stray_ratio" in c]
+
+
 @pytest.mark.parametrize("args", [("learn", "--rig", "robot", "--learn-cycles", "8", "--bounds", "0"),
                                   ("learn", "--learn-cycles", "8", "--bounds", "0"),
                                   ("learn", "--rig", "mill", "--motion", "mill-square", "--segment", "high",
@@ -162,3 +237,23 @@ def test_clean_play_of_every_shipped_motion_finds_nothing(rig, motion, tmp_path)
 def test_clean_tuning_runs_find_nothing(args, tmp_path):
     result = _run(*args, "--seed", "2", tmp_path=tmp_path)
     assert result["spoiled"] == {} and result["cycles_attempted"] == result["cycles"]
+    assert all(m < 1 for m in _valve_margins(tmp_path))
+
+
+# The load cases the stuck-valve test once failed on (issue 12): the loaded robot (16.2 kg)
+# learning at rise 2.0 s (its loaded fall judders), at the fastest rise, and speeding up the
+# table 8.11 motion into saturation (here from 1.7 s, not 3 s, to stay short).
+LOADED = {"learn-2.0": ("learn", "--motion", "vernon-6.14", "--param", "rise=2.0", "--learn-cycles", "12"),
+          "learn-1.26": ("learn", "--motion", "vernon-6.14", "--param", "rise=1.26", "--learn-cycles", "10"),
+          "speedup-to-saturation": ("speedup", "--motion", "vernon-8.11", "--param", "rise=1.7")}
+
+
+@pytest.mark.parametrize("case", list(LOADED))
+def test_the_loaded_robot_learning_and_saturating_is_no_stuck_valve(case, tmp_path):
+    result = _run(*LOADED[case], "--rig", "robot", "--plant-param", "payload_kg=16.2", "--seed", "1",
+                  tmp_path=tmp_path)
+    assert result["spoiled"] == {} and result["cycles_attempted"] == result["cycles"] >= 6
+    if case.startswith("speedup"):
+        assert result["stop_reason"] == "saturated"
+    margins = _valve_margins(tmp_path)
+    assert len(margins) == result["cycles"] - 3 and max(margins) < 1  # tested from the fourth cycle, never beyond

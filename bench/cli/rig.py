@@ -3,9 +3,15 @@
 from __future__ import annotations
 
 import argparse
+import json
 import signal
 import sys
 import threading
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from virtual_rig.node import RigNode
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -25,6 +31,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     serve.add_argument("--node", type=int, default=1, help="node id 1..15 (default 1)")
     serve.add_argument("--seed", type=int, default=0, help="noise and fault seed (default 0)")
     serve.add_argument("--fault", action="append", default=[], metavar="SPEC", help="arm a fault (repeatable)")
+    serve.add_argument("--fault-record", type=Path, default=None, metavar="PATH",
+                       help="at a clean stop (SIGINT/SIGTERM), write as JSON what the node injected and the scan "
+                            "ticks each reading fault spoiled since the clock last started: the ground truth to "
+                            "check a bench run's log against")
     serve.set_defaults(func=_serve)
 
 
@@ -49,6 +59,8 @@ def _serve(args: argparse.Namespace) -> int:
     print(f"serving rig {profile.name!r} as node {args.node} on {args.transport}", file=sys.stderr, flush=True)
     node.serve(stop)
     print(f"stopped at tick {node.tick}; faults fired {node.fault_counts()}", file=sys.stderr)
+    if args.fault_record is not None:
+        _write_record(args.fault_record, fault_record(node, args.fault, args.seed))
     return 0
 
 
@@ -78,4 +90,26 @@ def _serve_gpib(args: argparse.Namespace) -> int:
                   f"on gpib:{where}?addr={args.gpib_addr}", file=sys.stderr, flush=True)
         server.serve(stop)
         print(f"stopped at tick {rig.node.tick}; faults fired {rig.node.fault_counts()}", file=sys.stderr)
+    if args.fault_record is not None:
+        _write_record(args.fault_record, fault_record(rig.node, args.fault, args.seed))
     return 0
+
+
+def fault_record(node: RigNode, faults: list[str], seed: int) -> dict[str, Any]:
+    """What a served node did to its data: the ground truth for a bench run in another process.
+
+    Keys: ``rig`` (profile name), ``node`` (id), ``seed``, ``faults`` (the armed specs),
+    ``injected`` (`RigNode.fault_counts`), ``corrupted_ticks`` (`RigNode.corrupted_ticks`:
+    per reading fault, the scan ticks it spoiled since the clock last started) and ``tick``
+    (the last scan tick). A bench run's log holds each sample's scan tick, so the two give
+    the samples logged as good that a fault spoiled (`bench.runner.bad_samples`).
+    """
+    return {"rig": node.profile.name, "node": node.ids.node, "seed": seed, "faults": list(faults),
+            "injected": node.fault_counts(), "corrupted_ticks": node.corrupted_ticks(), "tick": node.tick}
+
+
+def _write_record(path: Path, record: dict[str, Any]) -> None:
+    # Whole or not at all: written beside the target and renamed, so a reader never sees half a file.
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(record) + "\n")
+    tmp.replace(path)
