@@ -67,12 +67,11 @@ class ValidationOptions:
             codes, with the factor 2 and ``stick_history`` 8: over the no-false-finding sweep
             (``python tests/test_campaign_faults.py --clean``: every shipped motion and load
             case, the loaded robot learning at rise 2.0/1.5/1.26 s and speeding up into
-            saturation, 3 seeds, realtime runs; 682 tested cycles) the largest stray was 0.72
-            of its allowance (0.62 in lockstep), while of 86 sticks placed across play,
-            speed-up and selftune cycles (``--sticks``) 38 of the 42 that changed the response
-            by 20 codes or more were found (the 4 others at the end of the saturated speed-up
-            rise, where saturation and stick look alike), 13 of 14 of 15–20 codes and 16 of 18
-            of 10–15 codes.
+            saturation, 3 seeds, realtime runs; 697 tested cycles) the largest stray was 0.71
+            of its allowance, while of 86 sticks placed across play, speed-up and selftune
+            cycles (``--sticks``) 38 of the 42 that changed the response by 20 codes or more
+            were found (the 4 others at the end of the saturated speed-up rise, where
+            saturation and stick look alike), 13 of 14 of 15–20 codes and 16 of 18 of 10–15.
         stick_reference_factor: how many times the rig's recent disagreement between sound
             cycles (`reference_disagreement` of the last ``stick_history`` reference pairs) is
             added to the margin: a rig that repeats loosely — the robot's friction
