@@ -45,7 +45,7 @@ class HydraulicAxis:
         "x", "v", "p", "spool", "p_slow", "acc", "inertia", "load", "coupling", "stiffness_gain",
         "slip_codes", "stuck", "_codes_per_unit", "_code_at_zero", "_lo", "_hi", "_gain", "_pf",
         "_offset", "_valve_tau", "_filter_tau", "_spool_blend", "_slow_blend", "_qmax", "_null_pos",
-        "_null_neg", "_null_width", "_knee", "_knee_order", "_disp", "_leak", "_coulomb", "_breakaway", "_stribeck", "_viscous", "_h",
+        "_null_neg", "_null_width", "_knee", "_knee_order", "_knee_root", "_disp", "_leak", "_coulomb", "_breakaway", "_stribeck", "_viscous", "_h",
     )
 
     def __init__(self, params: Mapping[str, Any], cal: Calibration, h: float) -> None:
@@ -63,6 +63,7 @@ class HydraulicAxis:
         self._null_width = params["null_width"]
         self._knee = params["flow_knee"]
         self._knee_order = params["flow_knee_order"]
+        self._knee_root = 1.0 / self._knee_order
         self._disp = params["displacement"]
         self._leak = params["leakage_m3s_per_pa"]
         self._coulomb = params["coulomb"]
@@ -126,8 +127,7 @@ class HydraulicAxis:
         if knee != math.inf:
             # Flow gain droops at large openings (flow saturation of the ports): gently for a
             # low order, to a hard limit for a high one.
-            n = self._knee_order
-            shaped = shaped / (1.0 + abs(shaped / knee) ** n) ** (1.0 / n)
+            shaped = shaped / (1.0 + abs(shaped / knee) ** self._knee_order) ** self._knee_root
         flow = self._qmax * shaped * math.sqrt(drop / supply_rated_pa) if drop > 0.0 else 0.0
         disp = self._disp
         p = self.p = p + h * self.stiffness_gain * (flow - disp * v - self._leak * p)
