@@ -10,6 +10,9 @@
 
 An overrun is the standard one: a tick whose command was not there by its deadline. The node
 counts it (`RigNode.overruns`): a DAC frame that arrives after the tick it addresses was taken.
+When the node's own thread wakes more than half an interval late it slips its schedule rather
+than taking the missed ticks back to back (`RigNode.slips`, the simulator's stall, not the
+bench's); the bench sees a slip as a late scan.
 """
 
 from __future__ import annotations
@@ -174,8 +177,12 @@ class _Arrival(NamedTuple):
     received: float
 
 
-def realtime(transport: str, rate_hz: float, seconds: float, embedded: bool, rig: str = "demo") -> dict[str, float]:
-    """Realtime mode at ``rate_hz`` for ``seconds``: jitter (µs) and overruns (% of ticks).
+def realtime(transport: str, rate_hz: float, seconds: float, embedded: bool, rig: str = "demo") -> dict[str, Any]:
+    """Realtime mode at ``rate_hz`` for ``seconds``: jitter (µs), overruns (% of ticks), late scans.
+
+    ``late_scans`` counts arrivals more than 1.5 intervals after the one before (the rig's
+    clock or the bus stalled); ``node_slips`` is the embedded node's own count of them (None
+    for a rig in another process: the heartbeat carries only overruns).
 
     Only each scan's arrival time is kept, in a preallocated array: ten thousand scans held
     in a list are enough new objects to set off a full garbage collection inside the loop
@@ -189,10 +196,14 @@ def realtime(transport: str, rate_hz: float, seconds: float, embedded: bool, rig
         stamps = np.empty(n)
         for i in range(n):
             stamps[i] = exchange(codes).received
-        overruns = session.node.overruns if session.node is not None else _heartbeat_overruns(session.iface)
-        stats = jitter_us([_Arrival(t) for t in stamps.tolist()], session.iface.interval_s)
+        node = session.node
+        overruns = node.overruns if node is not None else _heartbeat_overruns(session.iface)
+        interval = session.iface.interval_s
+        stats = jitter_us([_Arrival(t) for t in stamps.tolist()], interval)
     return {"p50_us": stats["jitter_p50_us"], "p99_us": stats["jitter_p99_us"], "max_us": stats["jitter_max_us"],
-            "ticks": n, "overruns": overruns, "overrun_pct": round(100.0 * overruns / n, 3)}
+            "ticks": n, "overruns": overruns, "overrun_pct": round(100.0 * overruns / n, 3),
+            "late_scans": int(np.sum(np.diff(stamps) > 1.5 * interval)),
+            "node_slips": node.slips if node is not None else None}
 
 
 def timer_floor(rate_hz: float, seconds: float) -> dict[str, float]:

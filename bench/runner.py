@@ -204,12 +204,15 @@ class Runner:
     def _one_cycle(self, cycle: int) -> None:
         iface = self.session.iface
         plan = self.procedure.plan_cycle(cycle)
+        # A realtime clock ticked on through the pause since the last cycle: start from now.
+        self._last_scan = iface.catch_up() or self._last_scan
         first_tick = iface.tick
         before, held = self._last_scan, self._held_row
         if plan.table is not None:
             command = self._checked(np.asarray(plan.table), cycle)
             result = iface.stream(self._dac_rows(command), self.options.window, abort=self._estop.is_set)
             scans, faults = result.scans, list(result.faults)
+            before = result.before or before
         else:
             command, scans, faults = self._closed_loop(plan, cycle)
         n_done = sum(s is not None for s in scans)

@@ -87,6 +87,14 @@ class InterfaceBase:
             raise RigFault(f"node {ident.node} serves another rig profile than {self.profile.name!r}")
         return ident
 
+    def catch_up(self) -> "Scan | None":
+        """Skip the scans a realtime clock took while nobody exchanged (a pause between cycles).
+
+        Returns the newest of them, now the scan the next command answers (None when none
+        came, and always in lockstep, where the node waits for the bench).
+        """
+        return None
+
     @property
     def channels(self) -> list:
         """The profile ADC channels of scan slots 1.. (None for inputs the profile does not name)."""

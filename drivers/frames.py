@@ -59,6 +59,15 @@ class NodeState(enum.IntEnum):
     FAULT = 2
 
 
+class FaultFlag(enum.IntFlag):
+    """Bits of a heartbeat's ``FaultFlags``."""
+
+    WATCHDOG = 0x1  # the node is in FAULT, its DACs at their safe codes
+    MUX_SLIPPED = 0x2  # the multiplexer is out of step with its slot list
+    REF_DRIFT = 0x4  # the ADC reference has drifted from its calibration
+    PLANT = 0x8  # a simulated rig's plant could not compute its next state (it diverged)
+
+
 class ClockMode(enum.IntEnum):
     """Clock modes of SPEC §3.4."""
 

@@ -19,7 +19,7 @@ import numpy as np
 from drivers import frames
 from drivers.errors import BadValue, BenchError, FrameLost, LinkTimeout, MuxSlip, RigFault
 from drivers.face import Identity, InterfaceBase, check_clock
-from drivers.frames import ClockMode, NodeIds, NodeState, Opcode, Status
+from drivers.frames import ClockMode, FaultFlag, NodeIds, NodeState, Opcode, Status
 from drivers.profile import CODE_MAX, CODE_MIN, DAC_CHANNELS, RigProfile
 from drivers.scan import Scan
 
@@ -42,10 +42,16 @@ class Heartbeat:
 
 @dataclass(frozen=True)
 class StreamResult:
-    """The outcome of `CanInterface.stream`: one entry per table row, ``None`` where it failed."""
+    """The outcome of `CanInterface.stream`: one entry per table row, ``None`` where it failed.
+
+    ``before`` is the scan taken as the first row was latched, in realtime (it still answers
+    the command in force before the table); None in lockstep, where it is the newest scan
+    the bench already had.
+    """
 
     scans: list[Scan | None]
     faults: list[BenchError]
+    before: Scan | None = None
 
 
 def check_codes(codes: Sequence[int], what: str = "dac codes") -> tuple[int, int, int, int]:
@@ -229,6 +235,10 @@ class CanInterface(InterfaceBase):
                abort: Callable[[], bool] | None = None) -> StreamResult:
         """Play an open-loop ``table`` (rows of codes) with up to ``window`` DAC frames in flight.
 
+        Row i is addressed to tick ``newest + lead + i`` and its entry is the scan it is the
+        first to shape, ``newest + lead + i + 1``: in realtime (lead 1) that is one tick later
+        than in lockstep, and the scan between (``before``) still answers the command in force.
+
         A failure on one tick (slip, loss) does not stop the stream: its entry is ``None``
         and the error is listed in ``faults``. When ``abort()`` turns true no further frame
         is sent; the frames in flight are answered and the rest of the entries stay ``None``.
@@ -237,23 +247,56 @@ class CanInterface(InterfaceBase):
         rows = check_table(table)
         if window < 1:
             raise BadValue("stream window", window, "at least 1")
-        start = self._tick
+        lead = self._lead
+        first = self._tick + lead  # the tick row 0 is addressed to
         out: list[Scan | None] = [None] * len(rows)
         faults: list[BenchError] = []
+        before: Scan | None = None
         sent = 0
         for done in range(len(rows)):
             if abort is not None and sent == done and abort():
                 break
             while sent < len(rows) and sent - done < window and not (abort is not None and abort()):
-                self._send_dac(start + self._lead + sent, rows[sent])
+                self._send_dac(first + sent, rows[sent])
                 sent += 1
+            if done == 0 and lead:
+                before = self._stream_scan(first, faults)
             try:
-                out[done] = self._await_scan(start + done + 1,
-                                             resend=lambda i=done: self._send_dac(start + self._lead + i, rows[i]))
+                out[done] = self._await_scan(first + done + 1, resend=lambda i=done: self._send_dac(first + i, rows[i]))
             except (MuxSlip, FrameLost) as exc:
                 faults.append(exc)
-            self._tick = start + done + 1
-        return StreamResult(out, faults)
+            self._tick = first + done + 1
+        return StreamResult(out, faults, before)
+
+    def _stream_scan(self, tick: int, faults: list[BenchError]) -> Scan | None:
+        try:
+            return self._await_scan(tick)
+        except (MuxSlip, FrameLost) as exc:
+            faults.append(exc)
+            return None
+
+    def catch_up(self) -> Scan | None:
+        """Skip the scans a realtime clock took while nobody exchanged (a pause between cycles).
+
+        The node ticks on regardless; without this the next frames would be addressed to ticks
+        it has already taken (overruns) and be answered by scans that predate them. Returns the
+        newest scan that had arrived, now the one the next command answers (None when none
+        came, and always in lockstep, where the node waits for the bench).
+        """
+        self._check_running()
+        if self.mode == ClockMode.LOCKSTEP:
+            return None
+        while (msg := self.bus.recv(timeout=0.0)) is not None:
+            self._dispatch(msg)
+        newer = [t for t in self._ready if t > self._tick]
+        if not newer:
+            return None
+        newest = max(newer)
+        scan = self._ready.pop(newest)
+        for stale in [t for t in self._ready if t < newest]:
+            del self._ready[stale]
+        self._tick = newest
+        return scan
 
     @property
     def _lead(self) -> int:
@@ -296,7 +339,9 @@ class CanInterface(InterfaceBase):
         if age > HEARTBEAT_DEAD_S:
             raise RigFault(f"node {self.ids.node} lost: no heartbeat for {age:.2f} s")
         if self.heartbeat and self.heartbeat.state == NodeState.FAULT:
-            raise RigFault(f"node {self.ids.node} is in FAULT (flags {self.heartbeat.fault_flags:#x})")
+            flags = FaultFlag(self.heartbeat.fault_flags)
+            raise RigFault(f"node {self.ids.node} is in FAULT (flags {flags.name or '0'}"
+                           + ("; its plant diverged" if FaultFlag.PLANT in flags else "") + ")")
 
     def _set_slots(self, slots: list[int]) -> None:
         for args in _mux_cfg_args(slots):

@@ -131,13 +131,7 @@ def procedure_args(case: Case) -> list[str]:
     if case.procedure == "learn":
         # The mill's default motion marks no tuned segment: learn its square wave's high half.
         seg = ["--motion", "mill-square", "--segment", "high"] if case.rig == "mill" else []
-        # In realtime a table row takes effect a tick later than in lockstep (the node has taken
-        # the newest scan's tick already, so the driver addresses the row to the next one): the
-        # first cycle's sample 0 still shows the safe codes, and the demo motion starts 500 codes
-        # from them: learn's ±500-code envelope trips there (501 codes). Not a fault the campaign
-        # injects, so that envelope is given room.
-        wide = ["--envelope", "1000"] if (case.rig, case.mode) == ("demo", "realtime") else []
-        return [*seg, *params, "--learn-cycles", str(case.cycles - 1), "--bounds", "0", *wide]
+        return [*seg, *params, "--learn-cycles", str(case.cycles - 1), "--bounds", "0"]
     if case.procedure == "speedup":
         return [*params, "--speedup-cycles", str(case.cycles)]
     if case.procedure == "selftune":

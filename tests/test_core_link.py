@@ -12,9 +12,11 @@ import pytest
 import drivers
 from bench.session import open_rig
 from drivers.errors import BadValue, BenchError, FrameLost, MuxSlip, ProfileError, RigFault
-from drivers.frames import NodeState
+from drivers.frames import ClockMode, NodeState, Opcode
 from drivers.transports.virtual import CopyingVirtualBus
 from virtual_rig import profiles
+from virtual_rig.node import RigNode
+from virtual_rig.plants import make_plant
 from virtual_rig.profiles import load_profile
 
 
@@ -173,6 +175,63 @@ def test_realtime_watchdog_puts_the_dacs_at_safe_codes_when_the_bench_goes_silen
             iface.clock.configure(0.01)  # refused in FAULT until RESET
         iface.system.reset()
         assert iface.system.status()[0] == NodeState.IDLE
+
+
+class DivergingPlant:
+    """The rig's own plant until its ``at``-th step, then NaN everywhere: a simulation that blew up."""
+
+    def __init__(self, plant, at: int) -> None:
+        self.plant, self.at, self.steps = plant, at, 0
+
+    def step(self, dac, interval_s):
+        self.steps += 1
+        out = self.plant.step(dac, interval_s)
+        return out * np.nan if self.steps >= self.at else out
+
+
+def test_a_diverged_plant_faults_the_node_and_the_bench_stops_with_the_reason():
+    """NaN readings are never sent as codes: the node faults at once (DACs safe, flag PLANT)
+    and the bench's next exchange fails naming it, instead of timing out tick after tick."""
+    with open_rig("demo", seed=0) as rig:
+        iface, node = rig.iface, rig.node
+        node.plant = DivergingPlant(node.plant, at=6)
+        for _ in range(5):
+            iface.exchange([3000, 1000])
+        with pytest.raises(RigFault, match="flags WATCHDOG.PLANT; its plant diverged"):
+            iface.exchange([3000, 1000])
+        assert node.state == NodeState.FAULT and node.plant_error.startswith("ValueError")
+        assert node.dac_out.tolist() == list(rig.profile.safe_codes)
+        assert iface.counters.lost == 0  # the silence was read as the fault it is, not as lost frames
+
+
+def test_a_stalled_realtime_node_slips_its_schedule_instead_of_bunching_the_missed_ticks():
+    """A late wake of the node's own thread is counted as a slip, not charged to the bench.
+
+    The node's clock is driven by hand (``now`` given to each tick) so the stall is exact: after
+    a 4-interval stall the next tick is due one interval after the late one, so the bench's
+    answer to the late scan, sent before that deadline, is on time (no overrun).
+    """
+    profile = load_profile("demo")
+    node = RigNode(can.Bus(interface="virtual", channel="slip-test"), profile, make_plant(profile, 0))
+    try:
+        interval = 0.001
+        node._on_command({"Opcode": int(Opcode.CLOCK_CFG), "ClockMode": int(ClockMode.REALTIME), "IntervalUs": 1000})
+        node._on_command({"Opcode": int(Opcode.CLOCK_START)})
+        due = node._next_tick_at
+        node._realtime_tick(due + 0.1 * interval)  # a little late: on schedule
+        assert (node.tick, node.slips) == (1, 0) and node._next_tick_at == pytest.approx(due + interval)
+        stalled = due + 5 * interval  # four intervals late
+        node._realtime_tick(stalled)
+        assert (node.tick, node.slips) == (2, 1)
+        assert node._next_tick_at == pytest.approx(stalled + interval)  # one tick, not four bunched
+        node._on_dac(3, (3000, 1000, 0, 0))  # the bench's answer to scan 2, before the next deadline
+        node._realtime_tick(stalled + interval)
+        assert (node.tick, node.overruns, node.slips) == (3, 0, 1)
+        assert node.dac_out.tolist()[:2] == [3000, 1000]
+        node._on_dac(3, (2000, 1000, 0, 0))  # for a tick already taken: that is the bench's overrun
+        assert node.overruns == 1
+    finally:
+        node.bus.shutdown()
 
 
 def test_profile_errors_name_the_key(tmp_path):

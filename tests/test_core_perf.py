@@ -40,6 +40,7 @@ def test_perf_json_contract(capsys):
         assert {"p50_us", "p99_us", "max_us", "overrun_pct", "timer_p99_us", "timer_missed_pct"} <= set(rate)
         assert rate["p50_us"] <= rate["p99_us"] <= rate["max_us"]
         assert 0 <= rate["overrun_pct"] <= 100 and 0 <= rate["timer_missed_pct"] <= 100
+        assert 0 <= rate["late_scans"] < rate["ticks"] and rate["node_slips"] >= 0  # embedded: the node's own count
     table = format_table(figures)
     for row in ("plant-only simulation", "MCAP logging", "500 Hz", "2000 Hz"):
         assert row in table

@@ -65,8 +65,11 @@ def test_usable_model_after_100_samples_then_the_designed_response(groves):
     assert proc.closed[99:].all() and not proc.closed[:99].any()
     # The square wave averaged over 22 periods: overshoot near the design's 3.975 % (quantised in
     # steps of 0.55 %: one ADC code over 22 periods of a 20 µm step), no steady-state error.
+    # Which codes flip depends on floating-point rounding: this run overshoots 3.82 % with
+    # OpenBLAS's Intel kernels and 2.71 % with its AMD Zen kernels (OPENBLAS_CORETYPE), while
+    # following the designed response more closely (0.41 against 0.61 µm RMS).
     assert result["averaged_periods"] == 22
-    assert 3.0 < result["overshoot_pct"] < 8.0
+    assert 2.0 < result["overshoot_pct"] < 8.0
     assert abs(result["steady_state_error_um"]) < 0.5  # a fifth of one ADC code
     assert result["response_vs_design_rms_um"] < 1.0
     assert result["peak_u"] < 100.0  # µm of reference: no runaway control

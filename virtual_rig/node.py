@@ -18,14 +18,13 @@ import numpy as np
 
 from drivers import frames
 from drivers.errors import BadValue
-from drivers.frames import ClockMode, NodeIds, NodeState, Opcode, Status
+from drivers.frames import ClockMode, FaultFlag, NodeIds, NodeState, Opcode, Status
 from drivers.face import profile_crc
 from drivers.profile import CODE_MAX, CODE_MIN, INTERVAL_MAX_S, INTERVAL_MIN_S, MUX_GND, MUX_REF, RigProfile
 from virtual_rig.faults import FaultSpec, Trigger
 from virtual_rig.plant import Plant
 
 HEARTBEAT_PERIOD_S = 0.1
-FLAG_WATCHDOG, FLAG_MUX_SLIPPED, FLAG_REF_DRIFT = 0x1, 0x2, 0x4
 READING_FAULTS = ("mux-slip", "drop", "delay", "spike")
 """Faults that spoil the scan of the tick they hit: its codes are wrong, incomplete or late."""
 _NODE_FAULT_EXTRA = {"ref-drift": {"gain"}, "delay": set(), "drop": set(), "duplicate": set(), "mux-slip": set(),
@@ -55,7 +54,9 @@ class RigNode:
         self.dac_out = profile.safe_codes.copy()
         self.watchdog_ticks = 0
         self.overruns = 0
+        self.slips = 0
         self.errors = 0
+        self.plant_error: str | None = None
         self.injected: Counter[str] = Counter()
         self._corrupted: dict[str, list[int]] = {name: [] for name in READING_FAULTS}
         # Plants say which of their faults shaped the sample just taken (optional in `Plant`).
@@ -124,8 +125,8 @@ class RigNode:
                 msg = self.bus.recv(timeout=max(0.0, min(deadline - time.perf_counter(), 0.05)))
                 if msg is not None:
                     self._on_frame(msg)
-                if realtime and time.perf_counter() >= self._next_tick_at:
-                    self._realtime_tick()
+                if realtime and (now := time.perf_counter()) >= self._next_tick_at:
+                    self._realtime_tick(now)
         finally:
             self.bus.shutdown()
 
@@ -134,8 +135,10 @@ class RigNode:
             self.bus.send(can.Message(arbitration_id=frame_id, data=data, is_extended_id=False))
 
     def _heartbeat(self) -> None:
-        flags = ((FLAG_WATCHDOG if self.state == NodeState.FAULT else 0) | (FLAG_MUX_SLIPPED if self._slipped else 0)
-                 | (FLAG_REF_DRIFT if self._gain != 1.0 or self._drift_rate else 0))
+        flags = ((FaultFlag.WATCHDOG if self.state == NodeState.FAULT else 0)
+                 | (FaultFlag.MUX_SLIPPED if self._slipped else 0)
+                 | (FaultFlag.REF_DRIFT if self._gain != 1.0 or self._drift_rate else 0)
+                 | (FaultFlag.PLANT if self.plant_error else 0))
         self._send(*frames.encode("Heartbeat", {"State": int(self.state), "FaultFlags": flags,
                                                 "Tick": self.tick & 0xFFFF, "Overruns": self.overruns & 0xFFFF,
                                                 "Errors": self.errors & 0xFFFF}, self.ids.node))
@@ -170,7 +173,17 @@ class RigNode:
             self.dac_out = self._pending.pop(self.tick)
             self._advance()
 
-    def _realtime_tick(self) -> None:
+    def _realtime_tick(self, now: float) -> None:
+        """Take the tick due at ``_next_tick_at`` (``now``: ``time.perf_counter()``, s).
+
+        The node stands in for hardware whose crystal clock never falls behind. When this
+        thread itself wakes more than half an interval late (the OS stalled it), taking the
+        missed ticks back to back would charge the bench with overruns on scans it had not
+        yet been sent; the node instead counts a slip and runs its schedule on from now.
+        """
+        if now - self._next_tick_at > 0.5 * self.interval_s:
+            self.slips += 1
+            self._next_tick_at = now
         self._advance()
         self._next_tick_at += self.interval_s
         codes = self._pending.pop(self.tick, None)
@@ -189,13 +202,26 @@ class RigNode:
 
     def _advance(self) -> None:
         """Hold the DAC outputs over one interval, then convert and send the next scan."""
-        self._analog = self.plant.step(self.dac_out, self.interval_s)
-        self.tick += 1
-        if "spike" in self._plant_active():
-            self._corrupted["spike"].append(self.tick)
-        if self._drift_rate:
-            self._gain += self._drift_rate * self.interval_s
-        self._send_scan()
+        try:
+            self._analog = self.plant.step(self.dac_out, self.interval_s)
+            self.tick += 1
+            if "spike" in self._plant_active():
+                self._corrupted["spike"].append(self.tick)
+            if self._drift_rate:
+                self._gain += self._drift_rate * self.interval_s
+            self._send_scan()
+        except (ArithmeticError, ValueError) as exc:  # NaN or overflow: round() refuses them
+            self._plant_failed(exc)
+
+    def _plant_failed(self, exc: Exception) -> None:
+        """The simulation diverged: fault the node rather than send readings nobody can trust.
+
+        A real ADC would sit at its clamp; a simulator whose state is NaN has no reading at
+        all. Faulting like a tripped watchdog (DACs safe, FAULT, flag PLANT) lets the bench
+        stop at once with the reason, instead of waiting out a timeout on every tick.
+        """
+        self.plant_error = f"{type(exc).__name__}: {exc}"
+        self._trip_watchdog()
 
     def _fires(self, name: str) -> bool:
         if not self._triggers:
@@ -281,6 +307,7 @@ class RigNode:
 
     def _cmd_reset(self, s: dict) -> tuple[Status, dict]:
         self.state = NodeState.IDLE
+        self.plant_error = None
         self.dac_out = self.profile.safe_codes.copy()
         self._pending.clear()
         self.tick = 0

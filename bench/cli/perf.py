@@ -84,10 +84,10 @@ def format_table(f: dict) -> str:
              f"{'cost of logging (lockstep)':<40}{f['logging_cost_pct']:>12.1f} %",
              f"{'plant-only simulation':<40}{f['plant_steps_hz']:>12.0f} intervals/s",
              f"{'MCAP logging':<40}{f['log_samples_hz']:>12.0f} samples/s",
-             f"{'realtime':<12}{'p50 µs':>10}{'p99 µs':>10}{'max µs':>10}{'overruns':>10}{'%':>8}"
+             f"{'realtime':<12}{'p50 µs':>10}{'p99 µs':>10}{'max µs':>10}{'overruns':>10}{'%':>8}{'late scans':>12}"
              f"   bare timer: {'p99 µs':>8}{'missed %':>10}"]
     for rate, r in f["realtime"].items():
         lines.append(f"{rate + ' Hz':<12}{r['p50_us']:>10.1f}{r['p99_us']:>10.1f}{r['max_us']:>10.1f}"
-                     f"{r['overruns']:>10}{r['overrun_pct']:>8.3f}"
+                     f"{r['overruns']:>10}{r['overrun_pct']:>8.3f}{r['late_scans']:>12}"
                      f"{'':15}{r['timer_p99_us']:>8.1f}{r['timer_missed_pct']:>10.3f}")
     return "\n".join(lines)
