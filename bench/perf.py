@@ -33,6 +33,7 @@ from bench.procedures.base import CyclePlan
 from bench.procedures.play import Play
 from bench.runner import RunOptions, Runner, jitter_us
 from bench.session import EMBEDDED, embedded_url, open_rig, resolve_profile
+from drivers.errors import BenchError
 from logs.writer import RunLog
 
 Progress = Callable[[str], None]
@@ -279,8 +280,12 @@ def run_all(transport: str = EMBEDDED, ticks: int = 20000, realtime_s: float = 1
             out["realtime"] = {}
             for rate in rates:
                 say(f"realtime {rate:g} Hz for {realtime_s:g} s")
-                out["realtime"][f"{rate:g}"] = realtime(transport, rate, realtime_s, embedded, rig)
-                out["realtime"][f"{rate:g}"].update(timer_floor(rate, realtime_s))
+                try:
+                    figures = realtime(transport, rate, realtime_s, embedded, rig)
+                except BenchError as exc:  # one rate the machine could not hold costs only its row
+                    say(f"realtime {rate:g} Hz failed: {exc}")
+                    figures = {"error": str(exc)}
+                out["realtime"][f"{rate:g}"] = {**figures, **timer_floor(rate, realtime_s)}
     for key, values in runs.items():
         out[key] = round(float(np.median(values)), 1)
     # Each repetition too: the raw rate is bimodal (two threads on one core or on two), and a

@@ -13,6 +13,7 @@ their safe codes with the clock stopped. The log is always finished, whatever ha
 
 from __future__ import annotations
 
+import gc
 import threading
 import time
 from collections import deque
@@ -93,6 +94,7 @@ class Runner:
         self._estop = threading.Event()
         self._resume = threading.Event()
         self._resume.set()
+        self._collect_between_cycles = False  # set by run() in realtime
         self._last_scan = session.first_scan  # the newest good scan, for closed-loop control
         self._held_row = np.array([dac.safe_code for dac, _ in session.profile.axes])  # the command in force
         profile = session.profile
@@ -113,7 +115,7 @@ class Runner:
         # Per axis, the disagreement of each of the last reference pairs (codes).
         self._spreads: deque[np.ndarray] = deque(maxlen=self.options.validation.stick_history)
         self._stray_ratio: float | None = None  # the last tested cycle's largest stray / allowance
-        self._overruns_seen = 0  # the node's overrun count at the last validation
+        self._late_commands_seen = 0  # the driver's late-command count at the last validation
 
     # --- operator actions (thread-safe) ------------------------------------------------------
     def request_stop(self) -> None:
@@ -137,6 +139,19 @@ class Runner:
     # --- the loop ----------------------------------------------------------------------------
     def run(self) -> dict[str, Any]:
         """Run until the procedure is done, a stop, a fault or the cycle cap; returns the result."""
+        # A full collection of Python's cyclic garbage collector holds every thread of the
+        # process (the embedded node's too) for 10–60 ms, ticks a realtime clock does not wait
+        # for. In realtime it runs between cycles, where the next cycle catches up, not in one.
+        self._collect_between_cycles = self.session.iface.mode == ClockMode.REALTIME and gc.isenabled()
+        if self._collect_between_cycles:
+            gc.disable()
+        try:
+            return self._run()
+        finally:
+            if self._collect_between_cycles:
+                gc.enable()
+
+    def _run(self) -> dict[str, Any]:
         state = self.state
         self._event("start", f"{self.procedure.name} on {self.session.profile.name}")
         try:
@@ -204,6 +219,8 @@ class Runner:
     def _one_cycle(self, cycle: int) -> None:
         iface = self.session.iface
         plan = self.procedure.plan_cycle(cycle)
+        if self._collect_between_cycles:
+            gc.collect()
         # A realtime clock ticked on through the pause since the last cycle: start from now.
         self._last_scan = iface.catch_up() or self._last_scan
         first_tick = iface.tick
@@ -293,14 +310,15 @@ class Runner:
                       for row, axis in spike_samples(seen, self._spike_limits, v.spike_noise_factor, wanted,
                                                      v.spike_command_gain, v.spike_command_deadband_codes)]
         # A closed-loop command that missed its realtime tick (the node counts an overrun and
-        # holds the code before) changes the response as much as a stick: selftune's cycles
-        # start on a step of its reference, where the runner's pause between cycles can make
-        # the first command late. Such a cycle is neither tested nor a reference. (Open-loop
-        # tables miss ticks only in the dwell between cycles, where the held code is the same.)
-        heartbeat = self.session.iface.heartbeat
-        overruns = heartbeat.overruns if heartbeat is not None else 0
-        late = plan.table is None and overruns != self._overruns_seen
-        self._overruns_seen = overruns
+        # holds the code before) changes the response as much as a stick: such a cycle is
+        # neither tested nor a reference. The driver finds them by the scan of the command's
+        # own tick being on the bus first (`late_commands`), so a late command is charged to
+        # its own cycle, not to whichever cycle a later heartbeat's overrun count falls in.
+        # (Open-loop tables are streamed ahead: a row misses its tick only after a stall of
+        # the whole window.)
+        late_commands = self.session.iface.counters.late_commands
+        late = plan.table is None and late_commands != self._late_commands_seen
+        self._late_commands_seen = late_commands
         if v.check_stuck_valve and not found and not late:  # a spike moves the response too
             names = [dac.name for dac, _ in self._axes]
             axes: list[tuple[int, float]] = []

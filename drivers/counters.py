@@ -25,6 +25,8 @@ class LinkCounters:
     """Scans whose frames came after a newer scan (each late frame is also in ``out_of_order``)."""
     ratiometric: int = 0
     """Scans whose REF slot read off nominal but within tolerance, corrected ratiometrically."""
+    late_commands: int = 0
+    """Realtime commands sent after the node had taken their tick (its scan was on the bus first)."""
 
     def as_dict(self) -> dict[str, int]:
         """A plain copy, for logs and JSON."""

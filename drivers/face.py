@@ -130,8 +130,8 @@ class InterfaceBase:
         self._offset = np.array([a.cal.to_value(0.0) if a else 0.0 for a in self._channels])
         self._slope = np.array([a.cal.slope if a else 1.0 for a in self._channels])
 
-    def _scan(self, tick: int, raw: tuple[int, ...]) -> Scan:
-        """The scan of raw slot codes, REF-checked and ratiometrically corrected.
+    def _scan(self, tick: int, raw: tuple[int, ...], stamp: float = 0.0) -> Scan:
+        """The scan of raw slot codes, REF-checked and ratiometrically corrected (``stamp``: `Scan.stamp`).
 
         Raises:
             MuxSlip: slot 0 is off REF (counted; the caller resynchronises).
@@ -145,4 +145,5 @@ class InterfaceBase:
             # Ratiometric correction of reference drift (Vernon 6.4.2(i)).
             codes = np.rint(codes * (expected / ref)).astype(np.int64)
         self.counters.scans += 1
-        return Scan(tick, tick * self.interval_s, raw, codes, self._offset + codes * self._slope, time.perf_counter())
+        return Scan(tick, tick * self.interval_s, raw, codes, self._offset + codes * self._slope, time.perf_counter(),
+                    stamp)

@@ -23,7 +23,10 @@ from drivers.frames import ClockMode, FaultFlag, NodeIds, NodeState, Opcode, Sta
 from drivers.profile import CODE_MAX, CODE_MIN, DAC_CHANNELS, RigProfile
 from drivers.scan import Scan
 
-HEARTBEAT_DEAD_S = 0.5
+# A node is lost when its heartbeat (10 Hz) is older than this, s: four missed beats. With
+# one `_SUPERVISE_S` poll on top, a node that dies just after a beat is found inside SPEC
+# §3.4's 0.5 s (at 0.5 s itself it was found 501-505 ms after a SIGKILL).
+HEARTBEAT_DEAD_S = 0.45
 _SUPERVISE_S = 0.02  # how long a wait on a silent bus goes before the heartbeat's age is looked at, s
 _RECENT_TICKS = 64
 
@@ -195,6 +198,7 @@ class CanInterface(InterfaceBase):
         self._expect = 0  # tick of the next scan to assemble
         self._blocks: list[tuple[int, ...] | None] = [None]
         self._ready: dict[int, Scan] = {}
+        self._frame_stamp = 0.0  # the bus timestamp of the last ADC frame dispatched (Scan.stamp)
         self._faults: deque[BenchError] = deque()
         self._recent: deque[int] = deque(maxlen=_RECENT_TICKS)
         self._responses: deque[dict] = deque()
@@ -228,8 +232,14 @@ class CanInterface(InterfaceBase):
         tick = self._tick
         target = tick + self._lead
         self._send_dac(target, check_codes(codes))
+        sent = time.time()  # python-can's clock: the frames' timestamps
         self._tick = tick + 1
-        return self._await_scan(tick + 1, resend=lambda: self._send_dac(target, self._last_codes))
+        scan = self._await_scan(tick + 1, resend=lambda: self._send_dac(target, self._last_codes))
+        # In realtime that scan is of the target tick itself: the node took the tick (and the
+        # code it held) as it sent it. On the bus before our frame, the command was late.
+        if target == tick + 1 and 0.0 < scan.stamp < sent:
+            self.counters.late_commands += 1
+        return scan
 
     def stream(self, table: np.ndarray | Sequence[Sequence[int]], window: int = 8,
                abort: Callable[[], bool] | None = None) -> StreamResult:
@@ -276,26 +286,29 @@ class CanInterface(InterfaceBase):
             return None
 
     def catch_up(self) -> Scan | None:
-        """Skip the scans a realtime clock took while nobody exchanged (a pause between cycles).
+        """Start afresh after a pause in which a realtime clock ticked on (between cycles).
 
         The node ticks on regardless; without this the next frames would be addressed to ticks
-        it has already taken (overruns) and be answered by scans that predate them. Returns the
-        newest scan that had arrived, now the one the next command answers (None when none
-        came, and always in lockstep, where the node waits for the bench).
+        it has already taken (overruns) and be answered by scans that predate them. The scans
+        of the pause are dropped and the next one is waited for (about an interval at most):
+        the newest of the pause may be almost an interval old, and a command answering it would
+        race the node's next tick. Returns the fresh scan, now the one the next command answers;
+        the newest of the pause if a fault came instead (left queued: the cycle meets it and is
+        repeated); None when there is none, and always in lockstep, where the node waits.
         """
         self._check_running()
         if self.mode == ClockMode.LOCKSTEP:
             return None
         while (msg := self.bus.recv(timeout=0.0)) is not None:
             self._dispatch(msg)
-        newer = [t for t in self._ready if t > self._tick]
-        if not newer:
-            return None
-        newest = max(newer)
-        scan = self._ready.pop(newest)
-        for stale in [t for t in self._ready if t < newest]:
+        newest = max(self._tick, *self._ready) if self._ready else self._tick
+        fresh = newest + 1
+        self._wait_scan(fresh, time.perf_counter() + 2 * self.interval_s + _SUPERVISE_S)
+        start = fresh if fresh in self._ready else newest
+        scan = self._ready.pop(start, None)
+        for stale in [t for t in self._ready if t < start]:
             del self._ready[stale]
-        self._tick = newest
+        self._tick = start
         return scan
 
     @property
@@ -430,6 +443,7 @@ class CanInterface(InterfaceBase):
         try:
             if fid & 0x7F8 == self._adc_base:
                 self.counters.frames_rx += 1
+                self._frame_stamp = msg.timestamp
                 self._on_block(fid & 0x7, msg.data)
             elif fid == ids.heartbeat:
                 self.counters.frames_rx += 1
@@ -478,7 +492,7 @@ class CanInterface(InterfaceBase):
 
     def _deliver(self, tick: int, raw: tuple[int, ...]) -> None:
         try:
-            self._ready[tick] = self._scan(tick, raw)
+            self._ready[tick] = self._scan(tick, raw, self._frame_stamp)
             if raw[0] != self.profile.ref_code:
                 self.counters.ratiometric += 1
         except MuxSlip as slip:

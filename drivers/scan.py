@@ -18,6 +18,8 @@ class Scan:
         codes: per configured channel (slots 1..), ratiometrically corrected by REF, codes.
         values: ``codes`` in engineering units per the rig profile.
         received: ``time.perf_counter()`` when the last frame of the scan arrived, s.
+        stamp: the bus's timestamp of that frame (python-can's, on the ``time.time()`` clock:
+            the sender's on a virtual bus, the kernel's receipt over UDP), s; 0 when unknown.
     """
 
     tick: int
@@ -26,6 +28,7 @@ class Scan:
     codes: np.ndarray
     values: np.ndarray
     received: float = field(default=0.0, compare=False)
+    stamp: float = field(default=0.0, compare=False)
 
     @property
     def ref(self) -> int:

@@ -21,15 +21,14 @@ import pytest
 from bench.cli import main
 from bench.procedures.tablefile import parse_table
 from bench.session import rig_process
-from drivers.interface import HEARTBEAT_DEAD_S
 from logs.reader import RunReader
 
 pytestmark = pytest.mark.crossprocess
 
-# The driver notices a silent link when a scan's wait (timeout_s = 0.5 s) runs out and then
-# finds the heartbeat older than HEARTBEAT_DEAD_S: the latency is 0.5 s plus one pass of the
-# wait loop. 0.15 s of allowance covers that and a loaded 2-core CI machine.
-ALLOWANCE_S = 0.15
+# SPEC §3.4: a dead node is detected within 0.5 s. The driver stops waiting when the bus has
+# been silent for one poll with the heartbeat older than HEARTBEAT_DEAD_S (0.45 s), so the
+# kill-to-error latency is at most 0.47 s plus the scheduler's delay in waking the bench.
+DETECT_WITHIN_S = 0.5
 
 
 def _learn(capsys, url: str, *extra: str) -> tuple[int, dict]:
@@ -73,7 +72,7 @@ def test_a_killed_rig_is_detected_the_log_is_finished_and_learning_resumes_from_
     record_property("node_loss_detection_ms", round(latency * 1e3, 1))
     print(f"node loss detected {latency * 1e3:.0f} ms after SIGKILL", file=sys.__stderr__)  # capsys holds stdout
     assert code == 1 and result["verdict"] == "fault" and result["stopped_by"] == "RigFault"
-    assert 0 < latency <= HEARTBEAT_DEAD_S + ALLOWANCE_S
+    assert 0 < latency <= DETECT_WITHIN_S
     assert result["bad_samples_logged"] is None  # a remote rig keeps its spoiled ticks to itself
 
     with RunReader(log) as reader:

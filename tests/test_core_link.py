@@ -177,6 +177,26 @@ def test_realtime_watchdog_puts_the_dacs_at_safe_codes_when_the_bench_goes_silen
         assert iface.system.status()[0] == NodeState.IDLE
 
 
+def test_after_a_pause_a_realtime_command_is_known_late_and_catch_up_starts_afresh():
+    """A command for a tick the node took during a pause is counted late (its scan was on the
+    bus before it); `catch_up` drops the pause's scans and starts from a fresh one."""
+    with open_rig("demo", mode="realtime", interval_s=0.05) as rig:
+        iface = rig.iface
+        iface.exchange([3000, 1000])
+        assert iface.counters.late_commands == 0
+        iface.poll(0.3)  # the bench pauses; the node takes about six ticks
+        paused_at = iface.tick
+        iface.exchange([3000, 1000])  # addressed to the tick after the pause began: long taken
+        assert iface.counters.late_commands == 1
+        iface.poll(0.3)
+        assert rig.node.overruns == 1  # the node agrees (it read the frame during this pause)
+        newest_seen = max(iface._ready)
+        fresh = iface.catch_up()
+        assert fresh.tick == iface.tick == newest_seen + 1 > paused_at + 1 and not iface._ready
+        scan = iface.exchange([3000, 1000])
+        assert scan.tick == fresh.tick + 1 and iface.counters.late_commands == 1  # 50 ms to spare
+
+
 class DivergingPlant:
     """The rig's own plant until its ``at``-th step, then NaN everywhere: a simulation that blew up."""
 
@@ -232,6 +252,14 @@ def test_a_stalled_realtime_node_slips_its_schedule_instead_of_bunching_the_miss
         assert node.overruns == 1
     finally:
         node.bus.shutdown()
+
+
+def test_a_directory_named_like_a_profile_does_not_hide_it(tmp_path, monkeypatch):
+    (tmp_path / "robot").mkdir()  # e.g. a folder of robot runs in the working directory
+    monkeypatch.chdir(tmp_path)
+    assert load_profile("robot").name == "robot"
+    with pytest.raises(ProfileError, match="an existing profile file"):
+        load_profile("robot/missing.toml")
 
 
 def test_profile_errors_name_the_key(tmp_path):

@@ -8,7 +8,7 @@ import numpy as np
 
 from bench.cli import main
 from bench.cli.perf import format_table
-from bench.perf import log_samples_hz
+from bench.perf import log_samples_hz, run_all
 from bench.session import open_rig
 from logs.reader import RunReader
 
@@ -44,6 +44,18 @@ def test_perf_json_contract(capsys):
     table = format_table(figures)
     for row in ("plant-only simulation", "MCAP logging", "500 Hz", "2000 Hz"):
         assert row in table
+
+
+def test_a_realtime_rate_that_fails_costs_only_its_row(capsys):
+    # The CLI refuses a rate the node's clock cannot take; the library, handed one, shows how a
+    # rate that fails on the way (a lost node on a loaded machine) is reported.
+    assert main(["perf", "--rates", "1000,20000"]) == 2
+    assert "--rates" in capsys.readouterr().err
+    figures = run_all(ticks=50, realtime_s=0.1, rates=(1000.0, 20000.0), repeats=1)
+    assert figures["lockstep_hz"] > 0 and figures["realtime"]["1000"]["p99_us"] >= 0
+    failed = figures["realtime"]["20000"]
+    assert "sample interval" in failed["error"] and failed["timer_missed_pct"] >= 0
+    assert "20000 Hz    failed: sample interval" in format_table(figures)
 
 
 def test_logging_rate_counts_samples_in_a_finished_log(tmp_path):

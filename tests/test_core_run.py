@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gc
 import json
 import subprocess
 import sys
@@ -139,6 +140,37 @@ def test_emergency_stop_puts_dacs_safe_and_stops_the_clock():
         assert result["verdict"] == "estop" and result["cycles"] == 1
         assert rig.iface.dac.read() == tuple(rig.profile.safe_codes)
         assert rig.iface.tick is None  # clock stopped
+
+
+class _CollectorWatch(Play):
+    """`Play`, noting inside each cycle whether the garbage collector may run there."""
+
+    def finish_cycle(self, data):
+        self.collector_on.append(gc.isenabled())
+        return super().finish_cycle(data)
+
+
+def test_realtime_runs_collect_garbage_between_cycles_never_inside_one():
+    full_collections = []
+
+    def record(phase, info):
+        if phase == "stop" and info["generation"] == 2:
+            full_collections.append(info)
+
+    gc.callbacks.append(record)
+    try:
+        for mode, expected in (("realtime", False), ("lockstep", True)):
+            full_collections.clear()
+            with open_rig("demo", mode=mode, interval_s=0.005) as rig:
+                proc = _CollectorWatch([[2048, 2048]] * 20, 3)
+                proc.collector_on = []
+                assert Runner(rig, proc).run()["verdict"] == "ok"
+            assert proc.collector_on == [expected] * 3, mode
+            if mode == "realtime":
+                assert len(full_collections) >= 3  # one before each cycle
+            assert gc.isenabled()  # given back after the run
+    finally:
+        gc.callbacks.remove(record)
 
 
 def test_closed_loop_cycles_use_the_newest_scan():

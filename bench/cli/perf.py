@@ -33,6 +33,7 @@ def _perf(args: argparse.Namespace) -> int:
     from bench import perf
     from bench.session import EMBEDDED, rig_process
     from drivers.errors import BadValue
+    from drivers.profile import INTERVAL_MAX_S, INTERVAL_MIN_S
     from drivers.transports import split_url
 
     if args.soak is not None:  # a soak, not the throughput table
@@ -49,6 +50,9 @@ def _perf(args: argparse.Namespace) -> int:
         rates = tuple(float(r) for r in rates_text.split(","))
     except ValueError:
         raise BadValue("--rates", rates_text, "comma-separated rates in Hz, e.g. 1000,2000") from None
+    for rate in rates:  # the node's clock: 100 µs .. 1 s a tick
+        if not 1.0 / INTERVAL_MAX_S <= rate <= 1.0 / INTERVAL_MIN_S:
+            raise BadValue("--rates", rate, f"{1.0 / INTERVAL_MAX_S:g}..{1.0 / INTERVAL_MIN_S:g} Hz")
     if args.ticks < 10 or args.realtime_seconds <= 0:
         raise BadValue("--ticks/--realtime-seconds", (args.ticks, args.realtime_seconds), "ticks ≥ 10, seconds > 0")
     if args.repeats < 1:
@@ -87,7 +91,10 @@ def format_table(f: dict) -> str:
              f"{'realtime':<12}{'p50 µs':>10}{'p99 µs':>10}{'max µs':>10}{'overruns':>10}{'%':>8}{'late scans':>12}"
              f"   bare timer: {'p99 µs':>8}{'missed %':>10}"]
     for rate, r in f["realtime"].items():
+        timer = f"{'':15}{r['timer_p99_us']:>8.1f}{r['timer_missed_pct']:>10.3f}"
+        if "error" in r:
+            lines.append(f"{rate + ' Hz':<12}{'failed: ' + r['error']:<60}{timer}")
+            continue
         lines.append(f"{rate + ' Hz':<12}{r['p50_us']:>10.1f}{r['p99_us']:>10.1f}{r['max_us']:>10.1f}"
-                     f"{r['overruns']:>10}{r['overrun_pct']:>8.3f}{r['late_scans']:>12}"
-                     f"{'':15}{r['timer_p99_us']:>8.1f}{r['timer_missed_pct']:>10.3f}")
+                     f"{r['overruns']:>10}{r['overrun_pct']:>8.3f}{r['late_scans']:>12}{timer}")
     return "\n".join(lines)

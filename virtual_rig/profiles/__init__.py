@@ -18,7 +18,8 @@ def shipped() -> list[str]:
 def load_profile(name_or_path: str) -> RigProfile:
     """Load a shipped profile by name (``"demo"``) or any profile file by path."""
     path = Path(name_or_path)
-    if path.suffix == ".toml" or path.exists():
+    # A directory that happens to share a profile's name (./robot) is not a profile file.
+    if path.suffix == ".toml" or path.is_file():
         if not path.is_file():
             raise ProfileError("--rig", name_or_path, "an existing profile file")
         return RigProfile.load(path)
