@@ -209,6 +209,16 @@ def _run(*args: str, tmp_path) -> dict:
     return json.loads(out.getvalue())
 
 
+def test_a_stick_the_checks_cannot_see_is_counted_as_bad_samples_logged(tmp_path):
+    # The first cycle has no reference cycles to be compared with: a stick there goes unseen,
+    # and its 30 stuck ticks reach the procedure as good data. The count must say so.
+    result = _run("play", "--rig", "mill", "--cycles", "3", "--seed", "1",
+                  "--fault", "valve-stick:tick=30,ticks=30", tmp_path=tmp_path)
+    assert result["faults"]["valve-stick"]["injected"] == 1
+    assert result["faults"]["valve-stick"]["detected"] == 0
+    assert result["bad_samples_logged"] == 30
+
+
 SHIPPED = [("demo", "demo"), ("demo", "soak"), ("robot", "vernon-6.14"), ("robot", "vernon-5.14"),
            ("robot", "vernon-6.26"), ("robot", "vernon-7.22"), ("robot", "vernon-8.11"), ("mill", "mill-square"),
            ("mill", "mill-step"), ("mill", "mill-prbs")]

@@ -25,8 +25,10 @@ from virtual_rig.faults import FaultSpec, Trigger
 from virtual_rig.plant import Plant
 
 HEARTBEAT_PERIOD_S = 0.1
-READING_FAULTS = ("mux-slip", "drop", "delay", "spike")
-"""Faults that spoil the scan of the tick they hit: its codes are wrong, incomplete or late."""
+SPOILING_FAULTS = ("mux-slip", "drop", "delay", "spike", "valve-stick")
+"""Faults that spoil the scans of the ticks they hit, which no procedure may learn from
+(`RigNode.corrupted_ticks`): the reading faults leave codes wrong, incomplete or late; under
+a stuck valve the codes read true, but of a loop that could not obey its command."""
 _NODE_FAULT_EXTRA = {"ref-drift": {"gain"}, "delay": set(), "drop": set(), "duplicate": set(), "mux-slip": set(),
                      "stop": set(), "error-frame": set()}
 
@@ -58,7 +60,7 @@ class RigNode:
         self.errors = 0
         self.plant_error: str | None = None
         self.injected: Counter[str] = Counter()
-        self._corrupted: dict[str, list[int]] = {name: [] for name in READING_FAULTS}
+        self._corrupted: dict[str, list[int]] = {name: [] for name in SPOILING_FAULTS}
         # Plants say which of their faults shaped the sample just taken (optional in `Plant`).
         self._plant_active = getattr(plant, "active_faults", _none)
         self._fault_rng = np.random.default_rng([seed, 0xFA17])
@@ -100,11 +102,13 @@ class RigNode:
         return {**dict(self.injected), **self.plant.fault_counts()}
 
     def corrupted_ticks(self) -> dict[str, list[int]]:
-        """Scan ticks each reading fault (`READING_FAULTS`) spoiled, oldest first, since the clock started.
+        """Scan ticks each fault of `SPOILING_FAULTS` spoiled, oldest first, since the clock started.
 
         A slipped MUX spoils every scan until the bench resynchronises; a dropped or delayed
-        frame spoils its scan; a plant ``spike`` spoils every scan it lasts. The bench compares
-        these with the ticks it logged as good samples (``bad_samples_logged`` of a run).
+        frame spoils its scan; a plant ``spike`` every scan it lasts, a ``valve-stick`` every
+        scan taken while the spool was stuck (the response is off for a while after it too:
+        these ticks are the least it spoiled). The bench compares these with the ticks it
+        logged as good samples (``bad_samples_logged`` of a run).
         """
         return {name: list(ticks) for name, ticks in self._corrupted.items()}  # copies: the node thread appends
 
@@ -205,8 +209,9 @@ class RigNode:
         try:
             self._analog = self.plant.step(self.dac_out, self.interval_s)
             self.tick += 1
-            if "spike" in self._plant_active():
-                self._corrupted["spike"].append(self.tick)
+            for name in self._plant_active():
+                if (spoiled := self._corrupted.get(name)) is not None:
+                    spoiled.append(self.tick)
             if self._drift_rate:
                 self._gain += self._drift_rate * self.interval_s
             self._send_scan()
