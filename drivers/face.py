@@ -88,10 +88,11 @@ class InterfaceBase:
         return ident
 
     def catch_up(self) -> "Scan | None":
-        """Skip the scans a realtime clock took while nobody exchanged (a pause between cycles).
+        """Start afresh after a pause in which a realtime clock ticked on (between cycles).
 
-        Returns the newest of them, now the scan the next command answers (None when none
-        came, and always in lockstep, where the node waits for the bench).
+        Returns the scan the next command answers, or None when there is nothing to skip: this
+        default, for a link where each command's answer is the scan it shaped (the GPIB face
+        queues no scans); `CanInterface.catch_up` drops the scans a CAN node sent meanwhile.
         """
         return None
 

@@ -271,16 +271,15 @@ class CanInterface(InterfaceBase):
                 sent += 1
             if done == 0 and lead:
                 before = self._stream_scan(first, faults)
-            try:
-                out[done] = self._await_scan(first + done + 1, resend=lambda i=done: self._send_dac(first + i, rows[i]))
-            except (MuxSlip, FrameLost) as exc:
-                faults.append(exc)
+            out[done] = self._stream_scan(first + done + 1, faults,
+                                          resend=lambda i=done: self._send_dac(first + i, rows[i]))
             self._tick = first + done + 1
         return StreamResult(out, faults, before)
 
-    def _stream_scan(self, tick: int, faults: list[BenchError]) -> Scan | None:
+    def _stream_scan(self, tick: int, faults: list[BenchError], resend=None) -> Scan | None:
+        """The scan of ``tick``, or None with its slip or loss added to ``faults``."""
         try:
-            return self._await_scan(tick)
+            return self._await_scan(tick, resend)
         except (MuxSlip, FrameLost) as exc:
             faults.append(exc)
             return None
@@ -301,7 +300,7 @@ class CanInterface(InterfaceBase):
             return None
         while (msg := self.bus.recv(timeout=0.0)) is not None:
             self._dispatch(msg)
-        newest = max(self._tick, *self._ready) if self._ready else self._tick
+        newest = max([self._tick, *self._ready])
         fresh = newest + 1
         self._wait_scan(fresh, time.perf_counter() + 2 * self.interval_s + _SUPERVISE_S)
         start = fresh if fresh in self._ready else newest
