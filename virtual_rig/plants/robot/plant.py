@@ -20,16 +20,17 @@ import math
 from collections.abc import Mapping
 from typing import Any
 
+import numba
 import numpy as np
 
 from drivers.errors import ProfileError
 from drivers.profile import MUX_CHANNELS, RigProfile
-from virtual_rig.plants.robot.axis import HydraulicAxis
+from virtual_rig.plants.robot.axis import (ATMOSPHERE_PA, K_CODE_AT_ZERO, K_CODES_PER_UNIT, N_CONSTANTS, N_STATE,
+                                           S_INERTIA, S_LOAD, S_SLIP, S_STIFFNESS, S_V, S_X, HydraulicAxis, substeps)
 from virtual_rig.plants.robot.faults import FAULTS, ArmedFault, parse_fault
 from virtual_rig.plants.robot.params import AXES, resolve
 
 GRAVITY = 9.81
-_ATMOSPHERE_PA = 1.0e5
 _BLOCK = 4096  # ticks of pre-drawn noise: one numpy call per block, not per tick
 
 
@@ -62,16 +63,20 @@ class RobotPlant:
         self._start_codes = [dac.safe_code for dac, _ in axes[:3]]
         self._interval_s = -1.0
         self._n_sub = 0
-        self.axes = [HydraulicAxis(self._axis_params[name], adc.cal, 1e-3)
-                     for name, (_, adc) in zip(AXES, axes[:3])]
+        # The three axes' constants and state, one row each, advanced by `substeps`.
+        self._constants, self._state = np.zeros((3, N_CONSTANTS)), np.zeros((3, N_STATE))
+        self.axes = [HydraulicAxis(self._axis_params[name], adc.cal, self._constants[i], self._state[i])
+                     for i, (name, (_, adc)) in enumerate(zip(AXES, axes[:3]))]
+        self._commands = np.zeros(3)
         self._fault_seed = int(rng.integers(2**62))
         self._rng = rng
         self._seed_state = rng.bit_generator.state
         self._armed: list[ArmedFault] = []
         self._out = np.zeros(MUX_CHANNELS)
-        # Per axis: state, feedback MUX input, pot offset and noise (codes), read every tick.
-        self._sensors = [(axis, mux, self._axis_params[name]["offset_codes"], self._axis_params[name]["noise_codes"])
-                         for axis, mux, name in zip(self.axes, self._mux, AXES)]
+        # Per axis: feedback MUX input, pot offset and noise (codes), read every tick.
+        self._sensors = np.array([(mux, self._axis_params[name]["offset_codes"], self._axis_params[name]["noise_codes"])
+                                  for mux, name in zip(self._mux, AXES)], dtype=float)
+        self._pose = pose_constants(self._glob, self._axis_params)
         self.reset()
 
     def reset(self) -> None:
@@ -84,7 +89,7 @@ class RobotPlant:
         self._tick = 0
         self.time_s = 0.0
         self.supply_pa = self._glob["supply_pa"]
-        self._drift = [0.0, 0.0, 0.0]
+        self._drift = np.zeros(3)
         self._block_row = _BLOCK
         for axis, code, (gain, shift) in zip(self.axes, self._start_codes, self._dac_map):
             axis.reset(axis.value_of(gain * code + shift))
@@ -94,28 +99,7 @@ class RobotPlant:
 
     def _update_configuration(self) -> None:
         """Inertia, gravity and stiffness for the current pose, payload and oil temperature."""
-        g, (a1, a2, a3) = self._glob, self.axes
-        p1, p2, p3 = (self._axis_params[name] for name in AXES)
-        payload = g["payload_kg"]
-        s2, c2 = math.sin(a2.x), math.cos(a2.x)
-        reach = a3.x
-        slide_cg = reach + p3["cg_m"]
-        # Moments of the arm, slide and payload about the shoulder (kg·m and kg·m²).
-        moment = p2["mass_kg"] * p2["cg_m"] + p3["mass_kg"] * slide_cg + payload * reach
-        second = p2["mass_kg"] * p2["cg_m"] ** 2 + p3["mass_kg"] * slide_cg**2 + payload * reach**2
-        a1.inertia = p1["inertia_kgm2"] + second * s2 * s2
-        a2.inertia = p2["inertia_kgm2"] + second
-        a3.inertia = p3["mass_kg"] + payload
-        a2.load = -GRAVITY * moment * s2
-        a3.load = a3.inertia * (GRAVITY * c2 + reach * (a2.v**2 + (a1.v * s2) ** 2))
-        self._j12 = g["coupling_12"] * math.sqrt(a1.inertia * a2.inertia)
-        warm = 1.0 - math.exp(-self.time_s / g["oil_warmup_s"])
-        mean_abs_pa = _ATMOSPHERE_PA + 0.5 * self.supply_pa
-        for axis, name in zip(self.axes, AXES):
-            p = self._axis_params[name]
-            air = p["air_fraction"] * (1.0 + g["warm_air_gain"] * warm)
-            bulk = g["oil_bulk_pa"] / (1.0 + air * g["oil_bulk_pa"] / mean_abs_pa)
-            axis.stiffness_gain = 4.0 * bulk / p["volume_m3"]
+        self._j12 = configure(self._pose, self._state, self.time_s, self.supply_pa)
 
     def bulk_modulus_pa(self, axis: int) -> float:
         """Effective bulk modulus of an axis' oil now (entrained air, oil temperature), Pa."""
@@ -136,50 +120,29 @@ class RobotPlant:
             self._set_interval(interval_s)
         if self._armed or self._active:
             self._fire_faults()
-        a1, a2, a3 = self.axes
-        (g1, s1), (g2, s2), (g3, s3) = self._dac_map
-        d1, d2, d3 = dac_codes[:3].tolist()
-        c1, c2, c3 = g1 * d1 + s1, g2 * d2 + s2, g3 * d3 + s3
-        self._update_configuration()
+        commands = self._commands
+        for i, (code, (gain, shift)) in enumerate(zip(dac_codes[:3].tolist(), self._dac_map)):
+            commands[i] = gain * code + shift
+        if self._block_row == _BLOCK:  # the next block of sensor noise
+            self._gauss, self._uniform = self._rng.standard_normal((_BLOCK, 6)), self._rng.random((_BLOCK, 3))
+            self._block_row = 0
         g = self._glob
-        rated, j12, h = g["supply_pa"], self._j12, self._interval_s / self._n_sub
-        pump, knee = g["pump_flow_m3s"], g["pump_droop"] * rated
-        per_pa = h / g["accumulator_m3_per_pa"]
-        ps = self.supply_pa
-        for _ in range(self._n_sub):
-            a1.coupling, a2.coupling = j12 * a2.acc, j12 * a1.acc
-            demand = a1.advance(c1, ps, rated) + a2.advance(c2, ps, rated) + a3.advance(c3, ps, rated)
-            # Pressure-compensated pump: full delivery below the knee, none at the setting.
-            delivery = pump * min(1.0, max(0.0, (rated - ps) / knee))
-            ps = max(_ATMOSPHERE_PA, ps + per_pa * (delivery - demand))
-        self.supply_pa = ps
+        rated, h = g["supply_pa"], self._interval_s / self._n_sub
+        self.supply_pa = tick(self._pose, self._constants, self._state, commands, self.time_s, self.supply_pa,
+                              rated, self._n_sub, g["pump_flow_m3s"], g["pump_droop"] * rated,
+                              h / g["accumulator_m3_per_pa"], self._sensors, self._drift, self._gauss[self._block_row],
+                              self._uniform[self._block_row], g["drift_codes_per_sqrt_s"] * math.sqrt(self._interval_s),
+                              g["noise_spike_rate"], g["noise_spike_codes"], self._out)
+        self._block_row += 1
         self.time_s += self._interval_s
         self._tick += 1
-        return self._read()
+        return self._out.copy()
 
     def _set_interval(self, interval_s: float) -> None:
         self._n_sub = max(1, math.ceil(interval_s / self._glob["max_substep_s"] - 1e-9))
         self._interval_s = interval_s
         for axis in self.axes:
             axis.set_substep(interval_s / self._n_sub)
-
-    def _read(self) -> np.ndarray:
-        if self._block_row == _BLOCK:
-            self._gauss = self._rng.standard_normal((_BLOCK, 6)).tolist()
-            self._uniform = self._rng.random((_BLOCK, 3)).tolist()
-            self._block_row = 0
-        gauss, uniform = self._gauss[self._block_row], self._uniform[self._block_row]
-        self._block_row += 1
-        g = self._glob
-        walk = g["drift_codes_per_sqrt_s"] * math.sqrt(self._interval_s)
-        rate, spike = g["noise_spike_rate"], g["noise_spike_codes"]
-        out, drift = self._out, self._drift
-        for i, (axis, mux, offset, noise) in enumerate(self._sensors):
-            drift[i] += walk * gauss[3 + i]
-            u = uniform[i]
-            glitch = spike if u < 0.5 * rate else (-spike if u < rate else 0.0)
-            out[mux] = axis.code_of(axis.x) + axis.slip_codes + offset + drift[i] + noise * gauss[i] + glitch
-        return out.copy()
 
     def inject_fault(self, name: str, params: Mapping[str, Any]) -> None:
         """Arm ``"spike"`` (slipping potentiometer gear) or ``"valve-stick"`` (see ``faults``).
@@ -220,3 +183,71 @@ class RobotPlant:
             axis.slip_codes = fault.size if on else 0.0
         else:
             axis.stuck = on
+
+
+# The pose's constants (`pose_constants`), one array for the compiled tick.
+(G_INERTIA1, G_INERTIA2, G_MASS2, G_CG2, G_MASS3, G_CG3, G_PAYLOAD, G_COUPLING, G_WARMUP_S, G_WARM_AIR,
+ G_OIL_BULK, G_AIR, G_VOLUME, N_POSE) = (0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 14, 17)  # G_AIR, G_VOLUME: 3 each
+
+
+def pose_constants(glob: Mapping[str, float], axis_params: Mapping[str, Mapping[str, Any]]) -> np.ndarray:
+    """The parameters `configure` reads, as one float array (indices ``G_*``)."""
+    p1, p2, p3 = (axis_params[name] for name in AXES)
+    pose = np.zeros(N_POSE)
+    pose[[G_INERTIA1, G_INERTIA2, G_MASS2, G_CG2, G_MASS3, G_CG3]] = (
+        p1["inertia_kgm2"], p2["inertia_kgm2"], p2["mass_kg"], p2["cg_m"], p3["mass_kg"], p3["cg_m"])
+    pose[[G_PAYLOAD, G_COUPLING, G_WARMUP_S, G_WARM_AIR, G_OIL_BULK]] = (
+        glob["payload_kg"], glob["coupling_12"], glob["oil_warmup_s"], glob["warm_air_gain"], glob["oil_bulk_pa"])
+    pose[G_AIR:G_AIR + 3] = [axis_params[name]["air_fraction"] for name in AXES]
+    pose[G_VOLUME:G_VOLUME + 3] = [axis_params[name]["volume_m3"] for name in AXES]
+    return pose
+
+
+@numba.njit(cache=True)
+def configure(g: np.ndarray, s: np.ndarray, time_s: float, supply_pa: float) -> float:
+    """Set each axis's inertia, load and stiffness (rows of ``s``) for the pose; return the 1–2 coupling, kg·m².
+
+    Args:
+        g: `pose_constants`; s: the axes' state rows.
+        time_s: time since reset (the oil warms over a session), s; supply_pa: supply now, Pa.
+    """
+    payload = g[G_PAYLOAD]
+    s2, c2 = math.sin(s[1, S_X]), math.cos(s[1, S_X])
+    reach = s[2, S_X]
+    slide_cg = reach + g[G_CG3]
+    # Moments of the arm, slide and payload about the shoulder (kg·m and kg·m²).
+    moment = g[G_MASS2] * g[G_CG2] + g[G_MASS3] * slide_cg + payload * reach
+    second = g[G_MASS2] * g[G_CG2] ** 2 + g[G_MASS3] * slide_cg**2 + payload * reach**2
+    s[0, S_INERTIA] = g[G_INERTIA1] + second * s2 * s2
+    s[1, S_INERTIA] = g[G_INERTIA2] + second
+    s[2, S_INERTIA] = g[G_MASS3] + payload
+    s[1, S_LOAD] = -GRAVITY * moment * s2
+    s[2, S_LOAD] = s[2, S_INERTIA] * (GRAVITY * c2 + reach * (s[1, S_V] ** 2 + (s[0, S_V] * s2) ** 2))
+    warm = 1.0 - math.exp(-time_s / g[G_WARMUP_S])
+    mean_abs_pa = ATMOSPHERE_PA + 0.5 * supply_pa
+    for i in range(3):
+        air = g[G_AIR + i] * (1.0 + g[G_WARM_AIR] * warm)
+        bulk = g[G_OIL_BULK] / (1.0 + air * g[G_OIL_BULK] / mean_abs_pa)
+        s[i, S_STIFFNESS] = 4.0 * bulk / g[G_VOLUME + i]
+    return g[G_COUPLING] * math.sqrt(s[0, S_INERTIA] * s[1, S_INERTIA])
+
+
+@numba.njit(cache=True)
+def tick(g: np.ndarray, k: np.ndarray, s: np.ndarray, commands: np.ndarray, time_s: float, supply_pa: float,
+         rated_pa: float, n_sub: int, pump_m3s: float, pump_knee_pa: float, pa_per_m3: float,
+         sensors: np.ndarray, drift: np.ndarray, gauss: np.ndarray, uniform: np.ndarray, walk_codes: float,
+         spike_rate: float, spike_codes: float, out: np.ndarray) -> float:
+    """One sample interval: pose, sub-steps, potentiometers into ``out``; returns the supply, Pa.
+
+    ``sensors`` rows are (MUX input, offset, noise rms) per axis, in codes; ``drift`` their
+    random walks (updated); ``gauss`` (6) and ``uniform`` (3) this tick's draws.
+    """
+    j12 = configure(g, s, time_s, supply_pa)
+    supply_pa = substeps(k, s, commands, supply_pa, rated_pa, j12, n_sub, pump_m3s, pump_knee_pa, pa_per_m3)
+    for i in range(3):
+        drift[i] += walk_codes * gauss[3 + i]
+        u = uniform[i]
+        glitch = spike_codes if u < 0.5 * spike_rate else (-spike_codes if u < spike_rate else 0.0)
+        code = k[i, K_CODE_AT_ZERO] + s[i, S_X] * k[i, K_CODES_PER_UNIT]
+        out[int(sensors[i, 0])] = code + s[i, S_SLIP] + sensors[i, 1] + drift[i] + sensors[i, 2] * gauss[i] + glitch
+    return supply_pa
