@@ -25,8 +25,8 @@ import numpy as np
 
 from bench.procedures.base import CycleData, CyclePlan, Procedure
 from bench.session import RigSession, safe_stop
-from bench.validation import (ValidationOptions, reference_disagreement, spike_limits, spike_samples,
-                             stick_allowance, stuck_valve_axes, valve_strays)
+from bench.validation import (ValidationOptions, held_commands, reference_disagreement, spike_limits,
+                             spike_samples, stick_allowance, stuck_valve_axes, valve_strays)
 from drivers.errors import BadValue, BenchError, FrameLost, MuxSlip
 from drivers.frames import SLOTS_PER_BLOCK, ClockMode
 from drivers.scan import Scan
@@ -115,7 +115,7 @@ class Runner:
         # Per axis, the disagreement of each of the last reference pairs (codes).
         self._spreads: deque[np.ndarray] = deque(maxlen=self.options.validation.stick_history)
         self._stray_ratio: float | None = None  # the last tested cycle's largest stray / allowance
-        self._late_commands_seen = 0  # the driver's late-command count at the last validation
+        self._late_rows: list[int] = []  # rows of the last closed-loop cycle whose command missed its tick
 
     # --- operator actions (thread-safe) ------------------------------------------------------
     def request_stop(self) -> None:
@@ -309,16 +309,15 @@ class Runner:
                                             "difference is beyond what the axis can do and the cycle's noise")
                       for row, axis in spike_samples(seen, self._spike_limits, v.spike_noise_factor, wanted,
                                                      v.spike_command_gain, v.spike_command_deadband_codes)]
-        # A closed-loop command that missed its realtime tick (the node counts an overrun and
-        # holds the code before) changes the response as much as a stick: such a cycle is
-        # neither tested nor a reference. The driver finds them by the scan of the command's
-        # own tick being on the bus first (`late_commands`), so a late command is charged to
-        # its own cycle, not to whichever cycle a later heartbeat's overrun count falls in.
-        # (Open-loop tables are streamed ahead: a row misses its tick only after a stall of
-        # the whole window.)
-        late_commands = self.session.iface.counters.late_commands
-        late = plan.table is None and late_commands != self._late_commands_seen
-        self._late_commands_seen = late_commands
+        # A closed-loop command that missed its realtime tick changes the response as much as
+        # a stick would if it were taken as sent: the node counts an overrun, drops the frame
+        # and holds the code before for that tick. The driver knows such a command by the scan
+        # of its own tick being on the bus before it was sent (`_closed_loop` keeps the rows),
+        # so the test relates the response to what the DAC held instead. (Open-loop tables are
+        # streamed ahead: a row misses its tick only after a stall of the whole window.)
+        late = plan.table is None and bool(self._late_rows)
+        if late and (held := held_commands(command, self._late_rows, prior[0] if prior else None)) is not None:
+            sent, late = self._on_feedback_scale(held), False
         if v.check_stuck_valve and not found and not late:  # a spike moves the response too
             names = [dac.name for dac, _ in self._axes]
             axes: list[tuple[int, float]] = []
@@ -397,6 +396,8 @@ class Runner:
         scans: list[Scan | None] = []
         faults: list[BenchError] = []
         row = self.session.profile.safe_codes.tolist()
+        counters = iface.counters
+        late_seen, self._late_rows = counters.late_commands, []
         for i in range(plan.ticks):
             if self._estop.is_set():
                 break
@@ -407,6 +408,9 @@ class Runner:
             try:
                 scan = iface.exchange(row)
                 scans.append(scan)
+                if counters.late_commands != late_seen:
+                    late_seen = counters.late_commands
+                    self._late_rows.append(i)
             except (MuxSlip, FrameLost) as exc:
                 faults.append(exc)
                 scans.append(None)

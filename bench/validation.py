@@ -226,6 +226,29 @@ before) describe a position loop's answer to its command at the sample rate well
 that what is left over repeats from cycle to cycle; more taps start to fit the noise."""
 
 
+def held_commands(command: np.ndarray, late_rows: Sequence[int], before: np.ndarray | None) -> np.ndarray | None:
+    """The codes the DACs held over a cycle whose ``late_rows`` commands missed their realtime ticks.
+
+    The node drops a command that arrives after its tick (an overrun) and holds the code it
+    had, so the response answers that code, not the one sent: the stuck-valve test must see
+    what was held (a step sent a tick late otherwise looks like a 25-code stick).
+
+    Args:
+        command: the cycle's commands as sent, (n_samples, n_axes).
+        late_rows: rows whose command was late, ascending.
+        before: the command in force before the cycle (for a late first row), or None.
+
+    Returns:
+        The held commands, same shape; None when row 0 was late and ``before`` is unknown.
+    """
+    held = np.array(command, copy=True)
+    for i in late_rows:
+        if i == 0 and before is None:
+            return None
+        held[i] = held[i - 1] if i else before
+    return held
+
+
 def stuck_valve_axes(command: np.ndarray, response: np.ndarray, references: Sequence[Reference],
                      options: ValidationOptions, allowance: np.ndarray | None = None,
                      closed_loop: bool = False) -> list[tuple[int, float]]:

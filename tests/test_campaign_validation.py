@@ -19,8 +19,8 @@ import pytest
 from bench.cli import main
 from bench.runner import bad_samples, fault_report
 from bench.session import resolve_profile
-from bench.validation import (ValidationOptions, aligned_rows, reference_disagreement, spike_limits, spike_samples,
-                              stick_allowance, stuck_valve_axes, valve_strays)
+from bench.validation import (ValidationOptions, aligned_rows, held_commands, reference_disagreement, spike_limits,
+                              spike_samples, stick_allowance, stuck_valve_axes, valve_strays)
 from drivers.errors import BadValue
 from logs.reader import RunReader
 
@@ -116,6 +116,23 @@ def test_a_stuck_spool_is_found_on_its_axis_and_a_sound_repeat_is_not():
     assert [axis for axis, _ in found] == [0, 1] and all(x > 10 for _, x in found)
     # The spool held in a dwell changes nothing, and nothing is found.
     assert stuck_valve_axes(c, loop(c, 3, stuck=(250, 270)), refs, OPTIONS) == []
+
+
+def test_a_closed_loop_command_late_for_its_tick_is_tested_as_the_code_the_dac_held():
+    # A realtime command that misses its tick is dropped and the DAC holds the code before it.
+    c = np.full((300, 2), 1000.0)
+    c[100:200] = [1300.0, 800.0]  # a step out and back on both axes
+    refs = [(c, loop(c, seed)) for seed in (1, 2)]
+    held = held_commands(c, [100], None)
+    assert held[100].tolist() == [1000.0, 1000.0] and np.array_equal(np.delete(held, 100, 0), np.delete(c, 100, 0))
+    late = loop(held, 3)  # the step's first command was late: the rig moved a tick later
+    assert [axis for axis, _ in stuck_valve_axes(c, late, refs, OPTIONS, closed_loop=True)] == [0, 1]  # taken as sent
+    assert stuck_valve_axes(held, late, refs, OPTIONS, closed_loop=True) == []
+    found = stuck_valve_axes(held, loop(held, 3, stuck=(101, 121)), refs, OPTIONS, closed_loop=True)
+    assert [axis for axis, _ in found] == [0, 1]  # and a stick beside the late command is still found
+    # A late first row holds the command in force before the cycle, if that is known.
+    assert held_commands(c, [0, 1], np.array([7.0, 9.0]))[:2].tolist() == [[7.0, 9.0], [7.0, 9.0]]
+    assert held_commands(c, [0], None) is None
 
 
 def test_a_learning_change_of_the_command_is_carried_by_the_loop_model():
