@@ -52,7 +52,7 @@ class OwnFramesDroppedBus(UdpMulticastBus):
     the interface to ignore it. On a rig in another process that was one useless receive per
     frame on each side. Here frames go out of a second socket with a port of its own, and a
     socket filter (classic BPF) on the receiving socket drops datagrams from that port in the
-    kernel: nothing wakes the process for its own frames. The bus is otherwise python-can's.
+    kernel: nothing wakes the process for its own frames. Receiving is python-can's.
     """
 
     def __init__(self, channel: str, port: int, hop_limit: int) -> None:
@@ -77,8 +77,13 @@ class OwnFramesDroppedBus(UdpMulticastBus):
         self._destination = (channel, port)
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        """Send ``msg`` to the group (``timeout``: s a full send buffer may block, None: no limit)."""
+        if timeout != self._tx.gettimeout():
+            self._tx.settimeout(timeout)
         try:
             self._tx.sendto(pack_message(msg), self._destination)
+        except TimeoutError:
+            raise can.CanTimeoutError(f"send buffer still full after {timeout} s") from None
         except OSError as exc:
             raise can.CanOperationError(f"failed to send via socket: {exc}") from exc
 
