@@ -104,7 +104,6 @@ class HydraulicAxis:
         k[K_VISCOUS] = params["viscous"]
         self._valve_tau, self._filter_tau = params["valve_tau_s"], params["pressure_filter_s"]
         self.set_substep(1e-3)
-        self.inertia, self.load, self.stiffness_gain = 1.0, 0.0, 0.0
         self.reset(0.5 * (k[K_LO] + k[K_HI]))
 
     def set_substep(self, h: float) -> None:
@@ -120,10 +119,6 @@ class HydraulicAxis:
         s[S_X] = min(max(x, k[K_LO]), k[K_HI])
         s[S_V] = s[S_P] = s[S_SPOOL] = s[S_P_SLOW] = s[S_ACC] = s[S_COUPLING] = 0.0
         s[S_SLIP] = s[S_STUCK] = 0.0
-
-    def code_of(self, x: float) -> float:
-        """Feedback code (unrounded) of a joint position."""
-        return self.constants[K_CODE_AT_ZERO] + x * self.constants[K_CODES_PER_UNIT]
 
     def value_of(self, code: float) -> float:
         """Joint position of a feedback code."""
@@ -170,11 +165,17 @@ def substeps(k: np.ndarray, s: np.ndarray, commands: np.ndarray, supply_pa: floa
 
 
 @numba.njit(cache=True)
+def feedback_code(k: np.ndarray, x: float) -> float:
+    """Feedback code (unrounded) of joint position ``x`` on the axis with constants ``k``."""
+    return k[K_CODE_AT_ZERO] + x * k[K_CODES_PER_UNIT]
+
+
+@numba.njit(cache=True)
 def _advance(k: np.ndarray, s: np.ndarray, command_code: float, supply_pa: float, rated_pa: float) -> float:
     """One sub-step of an axis's loop and mechanics; returns the flow drawn from supply, m³/s."""
     h, x, v, p = k[K_H], s[S_X], s[S_V], s[S_P]
     # The analogue loop compares the DAC voltage with the potentiometer, gear slip included.
-    error = command_code - (k[K_CODE_AT_ZERO] + x * k[K_CODES_PER_UNIT] + s[S_SLIP])
+    error = command_code - (feedback_code(k, x) + s[S_SLIP])
     p_slow = s[S_P_SLOW] = s[S_P_SLOW] + (p - s[S_P_SLOW]) * k[K_SLOW_BLEND]
     demand = k[K_GAIN] * error + k[K_OFFSET] - k[K_PF] * (p - p_slow)
     demand = 1.0 if demand > 1.0 else (-1.0 if demand < -1.0 else demand)

@@ -25,8 +25,8 @@ import numpy as np
 
 from drivers.errors import ProfileError
 from drivers.profile import MUX_CHANNELS, RigProfile
-from virtual_rig.plants.robot.axis import (ATMOSPHERE_PA, K_CODE_AT_ZERO, K_CODES_PER_UNIT, N_CONSTANTS, N_STATE,
-                                           S_INERTIA, S_LOAD, S_SLIP, S_STIFFNESS, S_V, S_X, HydraulicAxis, substeps)
+from virtual_rig.plants.robot.axis import (ATMOSPHERE_PA, N_CONSTANTS, N_STATE, S_INERTIA, S_LOAD, S_SLIP,
+                                           S_STIFFNESS, S_V, S_X, HydraulicAxis, feedback_code, substeps)
 from virtual_rig.plants.robot.faults import FAULTS, ArmedFault, parse_fault
 from virtual_rig.plants.robot.params import AXES, resolve
 
@@ -248,6 +248,5 @@ def tick(g: np.ndarray, k: np.ndarray, s: np.ndarray, commands: np.ndarray, time
         drift[i] += walk_codes * gauss[3 + i]
         u = uniform[i]
         glitch = spike_codes if u < 0.5 * spike_rate else (-spike_codes if u < spike_rate else 0.0)
-        code = k[i, K_CODE_AT_ZERO] + s[i, S_X] * k[i, K_CODES_PER_UNIT]
-        out[int(sensors[i, 0])] = code + s[i, S_SLIP] + sensors[i, 1] + drift[i] + sensors[i, 2] * gauss[i] + glitch
+        out[int(sensors[i, 0])] = feedback_code(k[i], s[i, S_X]) + s[i, S_SLIP] + sensors[i, 1] + drift[i] + sensors[i, 2] * gauss[i] + glitch
     return supply_pa
