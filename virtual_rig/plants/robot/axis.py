@@ -38,6 +38,8 @@ from drivers.profile import Calibration
 # An axis's state and inputs, one row of the plant's state array (SI units: rad or m, Pa).
 (S_X, S_V, S_P, S_SPOOL, S_P_SLOW, S_ACC, S_INERTIA, S_LOAD, S_COUPLING, S_STIFFNESS, S_SLIP, S_STUCK,
  N_STATE) = range(13)
+# The power pack's terms for a sample interval, one array (set when the interval changes).
+(P_RATED, P_PUMP, P_KNEE, P_PER_M3, N_SUPPLY) = range(5)
 ATMOSPHERE_PA = 1.0e5
 
 
@@ -140,27 +142,28 @@ class HydraulicAxis:
         self.state[S_STUCK] = 1.0 if value else 0.0
 
 @numba.njit(cache=True)
-def substeps(k: np.ndarray, s: np.ndarray, commands: np.ndarray, supply_pa: float, rated_pa: float,
-             j12: float, n_sub: int, pump_m3s: float, pump_knee_pa: float, pa_per_m3: float) -> float:
+def substeps(k: np.ndarray, s: np.ndarray, commands: np.ndarray, supply_pa: float, j12: float, n_sub: int,
+             supply: np.ndarray) -> float:
     """Advance the three axes (rows of ``k``, ``s``) by ``n_sub`` sub-steps; return the supply, Pa.
 
     Args:
         k, s: constants and state, one row per axis (swing, vertical, horizontal).
         commands: each axis's command in feedback codes.
-        supply_pa: supply pressure at the valves now; rated_pa: the pump's setting.
+        supply_pa: supply pressure at the valves now, Pa.
         j12: product of inertia coupling axes 1 and 2, kg·m².
-        pump_m3s: full pump delivery; pump_knee_pa: pressure below the setting where it
-            starts to fall; pa_per_m3: the accumulator's pressure rise per m³ in a sub-step.
+        supply: the power pack's terms (``P_*``): the pump's setting, Pa; its full delivery,
+            m³/s; the pressure below the setting where delivery starts to fall, Pa; the
+            accumulator's pressure rise per m³ drawn in a sub-step, Pa/m³.
     """
-    ps = supply_pa
+    ps, rated_pa = supply_pa, supply[P_RATED]
     for _ in range(n_sub):
         s[0, S_COUPLING], s[1, S_COUPLING] = j12 * s[1, S_ACC], j12 * s[0, S_ACC]
         demand = _advance(k[0], s[0], commands[0], ps, rated_pa)
         demand = demand + _advance(k[1], s[1], commands[1], ps, rated_pa)
         demand = demand + _advance(k[2], s[2], commands[2], ps, rated_pa)
         # Pressure-compensated pump: full delivery below the knee, none at the setting.
-        delivery = pump_m3s * min(1.0, max(0.0, (rated_pa - ps) / pump_knee_pa))
-        ps = max(ATMOSPHERE_PA, ps + pa_per_m3 * (delivery - demand))
+        delivery = supply[P_PUMP] * min(1.0, max(0.0, (rated_pa - ps) / supply[P_KNEE]))
+        ps = max(ATMOSPHERE_PA, ps + supply[P_PER_M3] * (delivery - demand))
     return ps
 
 

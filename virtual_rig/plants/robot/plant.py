@@ -25,13 +25,17 @@ import numpy as np
 
 from drivers.errors import ProfileError
 from drivers.profile import MUX_CHANNELS, RigProfile
-from virtual_rig.plants.robot.axis import (ATMOSPHERE_PA, N_CONSTANTS, N_STATE, S_INERTIA, S_LOAD, S_SLIP,
-                                           S_STIFFNESS, S_V, S_X, HydraulicAxis, feedback_code, substeps)
+from virtual_rig.plants.robot.axis import (ATMOSPHERE_PA, N_CONSTANTS, N_STATE, N_SUPPLY, P_KNEE, P_PER_M3, P_PUMP,
+                                           P_RATED, S_INERTIA, S_LOAD, S_SLIP, S_STIFFNESS, S_V, S_X, HydraulicAxis,
+                                           feedback_code, substeps)
 from virtual_rig.plants.robot.faults import FAULTS, ArmedFault, parse_fault
 from virtual_rig.plants.robot.params import AXES, resolve
 
 GRAVITY = 9.81
 _BLOCK = 4096  # ticks of pre-drawn noise: one numpy call per block, not per tick
+# A potentiometer's columns of the sensor array, codes: its MUX input, offset and noise rms, the
+# rms step of its random-walk drift a tick, and the rate (per tick) and size of its glitches.
+(W_MUX, W_OFFSET, W_NOISE, W_WALK, W_GLITCH_RATE, W_GLITCH, N_SENSOR) = range(7)
 
 
 class RobotPlant:
@@ -73,9 +77,12 @@ class RobotPlant:
         self._seed_state = rng.bit_generator.state
         self._armed: list[ArmedFault] = []
         self._out = np.zeros(MUX_CHANNELS)
-        # Per axis: feedback MUX input, pot offset and noise (codes), read every tick.
-        self._sensors = np.array([(mux, self._axis_params[name]["offset_codes"], self._axis_params[name]["noise_codes"])
-                                  for mux, name in zip(self._mux, AXES)], dtype=float)
+        self._sensors = np.zeros((3, N_SENSOR))  # one row per axis's potentiometer (W_*)
+        self._sensors[:, [W_MUX, W_OFFSET, W_NOISE]] = [
+            (mux, self._axis_params[name]["offset_codes"], self._axis_params[name]["noise_codes"])
+            for mux, name in zip(self._mux, AXES)]
+        self._sensors[:, [W_GLITCH_RATE, W_GLITCH]] = self._glob["noise_spike_rate"], self._glob["noise_spike_codes"]
+        self._supply = np.zeros(N_SUPPLY)
         self._pose = pose_constants(self._glob, self._axis_params)
         self.reset()
 
@@ -126,21 +133,22 @@ class RobotPlant:
         if self._block_row == _BLOCK:  # the next block of sensor noise
             self._gauss, self._uniform = self._rng.standard_normal((_BLOCK, 6)), self._rng.random((_BLOCK, 3))
             self._block_row = 0
-        g = self._glob
-        rated, h = g["supply_pa"], self._interval_s / self._n_sub
-        self.supply_pa = tick(self._pose, self._constants, self._state, commands, self.time_s, self.supply_pa,
-                              rated, self._n_sub, g["pump_flow_m3s"], g["pump_droop"] * rated,
-                              h / g["accumulator_m3_per_pa"], self._sensors, self._drift, self._gauss[self._block_row],
-                              self._uniform[self._block_row], g["drift_codes_per_sqrt_s"] * math.sqrt(self._interval_s),
-                              g["noise_spike_rate"], g["noise_spike_codes"], self._out)
+        self.supply_pa = tick(self._pose, self._constants, self._state, self._supply, self._n_sub, commands,
+                              self.time_s, self.supply_pa, self._sensors, self._drift, self._gauss[self._block_row],
+                              self._uniform[self._block_row], self._out)
         self._block_row += 1
         self.time_s += self._interval_s
         self._tick += 1
         return self._out.copy()
 
     def _set_interval(self, interval_s: float) -> None:
-        self._n_sub = max(1, math.ceil(interval_s / self._glob["max_substep_s"] - 1e-9))
+        g = self._glob
+        self._n_sub = max(1, math.ceil(interval_s / g["max_substep_s"] - 1e-9))
         self._interval_s = interval_s
+        rated = g["supply_pa"]
+        self._supply[[P_RATED, P_PUMP, P_KNEE, P_PER_M3]] = (
+            rated, g["pump_flow_m3s"], g["pump_droop"] * rated, interval_s / self._n_sub / g["accumulator_m3_per_pa"])
+        self._sensors[:, W_WALK] = g["drift_codes_per_sqrt_s"] * math.sqrt(interval_s)
         for axis in self.axes:
             axis.set_substep(interval_s / self._n_sub)
 
@@ -233,20 +241,27 @@ def configure(g: np.ndarray, s: np.ndarray, time_s: float, supply_pa: float) -> 
 
 
 @numba.njit(cache=True)
-def tick(g: np.ndarray, k: np.ndarray, s: np.ndarray, commands: np.ndarray, time_s: float, supply_pa: float,
-         rated_pa: float, n_sub: int, pump_m3s: float, pump_knee_pa: float, pa_per_m3: float,
-         sensors: np.ndarray, drift: np.ndarray, gauss: np.ndarray, uniform: np.ndarray, walk_codes: float,
-         spike_rate: float, spike_codes: float, out: np.ndarray) -> float:
+def tick(g: np.ndarray, k: np.ndarray, s: np.ndarray, supply: np.ndarray, n_sub: int, commands: np.ndarray,
+         time_s: float, supply_pa: float, sensors: np.ndarray, drift: np.ndarray, gauss: np.ndarray,
+         uniform: np.ndarray, out: np.ndarray) -> float:
     """One sample interval: pose, sub-steps, potentiometers into ``out``; returns the supply, Pa.
 
-    ``sensors`` rows are (MUX input, offset, noise rms) per axis, in codes; ``drift`` their
-    random walks (updated); ``gauss`` (6) and ``uniform`` (3) this tick's draws.
+    Args:
+        g: `pose_constants`; k, s: the axes' constants and state rows; supply, n_sub: the
+            interval's power-pack terms and sub-steps (`substeps`).
+        commands: each axis's command in feedback codes; time_s: time since reset, s;
+            supply_pa: supply pressure now, Pa.
+        sensors: one row per potentiometer (``W_*``); drift: their random walks, codes (updated).
+        gauss, uniform: this tick's draws, 6 standard normal and 3 uniform on [0, 1).
+        out: the MUX inputs, codes (each axis's feedback input written).
     """
     j12 = configure(g, s, time_s, supply_pa)
-    supply_pa = substeps(k, s, commands, supply_pa, rated_pa, j12, n_sub, pump_m3s, pump_knee_pa, pa_per_m3)
+    supply_pa = substeps(k, s, commands, supply_pa, j12, n_sub, supply)
     for i in range(3):
-        drift[i] += walk_codes * gauss[3 + i]
+        pot = sensors[i]
+        drift[i] += pot[W_WALK] * gauss[3 + i]
         u = uniform[i]
-        glitch = spike_codes if u < 0.5 * spike_rate else (-spike_codes if u < spike_rate else 0.0)
-        out[int(sensors[i, 0])] = feedback_code(k[i], s[i, S_X]) + s[i, S_SLIP] + sensors[i, 1] + drift[i] + sensors[i, 2] * gauss[i] + glitch
+        glitch = pot[W_GLITCH] if u < 0.5 * pot[W_GLITCH_RATE] else (-pot[W_GLITCH] if u < pot[W_GLITCH_RATE] else 0.0)
+        out[int(pot[W_MUX])] = (feedback_code(k[i], s[i, S_X]) + s[i, S_SLIP] + pot[W_OFFSET] + drift[i]
+                                + pot[W_NOISE] * gauss[i] + glitch)
     return supply_pa
