@@ -115,7 +115,6 @@ class Runner:
         # Per axis, the disagreement of each of the last reference pairs (codes).
         self._spreads: deque[np.ndarray] = deque(maxlen=self.options.validation.stick_history)
         self._stray_ratio: float | None = None  # the last tested cycle's largest stray / allowance
-        self._late_rows: list[int] = []  # rows of the last closed-loop cycle whose command missed its tick
 
     # --- operator actions (thread-safe) ------------------------------------------------------
     def request_stop(self) -> None:
@@ -228,10 +227,10 @@ class Runner:
         if plan.table is not None:
             command = self._checked(np.asarray(plan.table), cycle)
             result = iface.stream(self._dac_rows(command), self.options.window, abort=self._estop.is_set)
-            scans, faults = result.scans, list(result.faults)
+            scans, faults, late_rows = result.scans, list(result.faults), []
             before = result.before or before
         else:
-            command, scans, faults = self._closed_loop(plan, cycle)
+            command, scans, faults, late_rows = self._closed_loop(plan, cycle)
         n_done = sum(s is not None for s in scans)
         self.state.ticks += len(scans)
         if len(command):
@@ -245,7 +244,7 @@ class Runner:
         if adc is not None and not faults:
             # The scan and the command just before the cycle, when they lead straight into it.
             prior = (held, before.codes[self._feedback]) if before.tick == scans[0].tick - 1 else None
-            faults = self._validate(plan, command, adc[:, self._feedback], prior)
+            faults = self._validate(plan, command, adc[:, self._feedback], prior, late_rows)
         for exc in faults:
             kind = "mux_slip" if isinstance(exc, MuxSlip) else getattr(exc, "kind", type(exc).__name__)
             self.state.faults[kind] = self.state.faults.get(kind, 0) + 1
@@ -280,13 +279,15 @@ class Runner:
             self.on_cycle(self.state, summary)
 
     def _validate(self, plan: CyclePlan, command: np.ndarray, feedback: np.ndarray,
-                  prior: tuple[np.ndarray, np.ndarray] | None = None) -> list[BenchError]:
+                  prior: tuple[np.ndarray, np.ndarray] | None = None, late_rows: list[int] | None = None
+                  ) -> list[BenchError]:
         """What `bench.validation` finds wrong with a complete cycle, as faults that spoil it.
 
         ``prior`` is the command row in force and the feedback scanned just before the cycle:
         the spike test sees the cycle's first samples against them, so the step from the safe
         codes into a motion that starts elsewhere (the first cycle) is a step of the command,
-        however late a realtime clock lets it land.
+        however late a realtime clock lets it land. ``late_rows`` are the rows of a closed-loop
+        cycle whose command missed its realtime tick (`_closed_loop`).
 
         The stuck-valve test compares a cycle with the two previous sound complete ones, so it
         applies from the fourth complete cycle on (the first is never a reference). It tests
@@ -315,8 +316,8 @@ class Runner:
         # of its own tick being on the bus before it was sent (`_closed_loop` keeps the rows),
         # so the test relates the response to what the DAC held instead. (Open-loop tables are
         # streamed ahead: a row misses its tick only after a stall of the whole window.)
-        late = plan.table is None and bool(self._late_rows)
-        if late and (held := held_commands(command, self._late_rows, prior[0] if prior else None)) is not None:
+        late = plan.table is None and bool(late_rows)
+        if late and (held := held_commands(command, late_rows, prior[0] if prior else None)) is not None:
             sent, late = self._on_feedback_scale(held), False
         if v.check_stuck_valve and not found and not late:  # a spike moves the response too
             names = [dac.name for dac, _ in self._axes]
@@ -389,7 +390,9 @@ class Runner:
                 raise BadValue("procedure message kind", kind, "'trace' or 'model'")
         return out
 
-    def _closed_loop(self, plan: CyclePlan, cycle: int) -> tuple[np.ndarray, list[Scan | None], list[BenchError]]:
+    def _closed_loop(self, plan: CyclePlan, cycle: int
+                     ) -> tuple[np.ndarray, list[Scan | None], list[BenchError], list[int]]:
+        """Run a closed-loop cycle: (commands, scans (None where lost), faults, rows whose command was late)."""
         iface = self.session.iface
         scan = self._last_scan
         command = np.zeros((plan.ticks, len(self._axes)), dtype=np.int64)
@@ -397,7 +400,7 @@ class Runner:
         faults: list[BenchError] = []
         row = self.session.profile.safe_codes.tolist()
         counters = iface.counters
-        late_seen, self._late_rows = counters.late_commands, []
+        late_seen, late_rows = counters.late_commands, []
         for i in range(plan.ticks):
             if self._estop.is_set():
                 break
@@ -410,11 +413,11 @@ class Runner:
                 scans.append(scan)
                 if counters.late_commands != late_seen:
                     late_seen = counters.late_commands
-                    self._late_rows.append(i)
+                    late_rows.append(i)
             except (MuxSlip, FrameLost) as exc:
                 faults.append(exc)
                 scans.append(None)
-        return command[:len(scans)], scans, faults
+        return command[:len(scans)], scans, faults, late_rows
 
     def _checked(self, table: np.ndarray, cycle: int) -> np.ndarray:
         """The table as int64 codes, or BadValue naming cycle, axis and the first bad code."""
