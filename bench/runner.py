@@ -23,6 +23,7 @@ from typing import Any
 
 import numpy as np
 
+from bench.fault_placement import CycleFault
 from bench.procedures.base import CycleData, CyclePlan, Procedure
 from bench.session import RigSession, safe_stop
 from bench.validation import (ValidationOptions, held_commands, reference_disagreement, spike_limits,
@@ -41,12 +42,14 @@ class RunOptions:
         max_repeats: consecutive spoiled cycles tolerated before the run stops with ``fault``.
         window: DAC frames in flight while streaming an open-loop table.
         validation: thresholds of the spike and stuck-valve checks on every complete cycle.
+        cycle_faults: faults to arm on the embedded rig at a row of a cycle (`bench.fault_placement`).
     """
 
     max_cycles: int = 1000
     max_repeats: int = 5
     window: int = 8
     validation: ValidationOptions = field(default_factory=ValidationOptions)
+    cycle_faults: tuple[CycleFault, ...] = ()
 
 
 @dataclass
@@ -115,6 +118,11 @@ class Runner:
         # Per axis, the disagreement of each of the last reference pairs (codes).
         self._spreads: deque[np.ndarray] = deque(maxlen=self.options.validation.stick_history)
         self._stray_ratio: float | None = None  # the last tested cycle's largest stray / allowance
+        if self.options.cycle_faults and session.node is None:
+            raise BadValue("fault placement cycle=/row=", self.options.cycle_faults[0].spec,
+                           "the embedded rig (a rig in another process takes tick= from `bench rig serve --fault`)")
+        for placed in self.options.cycle_faults:
+            session.node.check(placed.at_tick(0))  # a bad spec fails now, not in its cycle
 
     # --- operator actions (thread-safe) ------------------------------------------------------
     def request_stop(self) -> None:
@@ -223,6 +231,14 @@ class Runner:
         # A realtime clock ticked on through the pause since the last cycle: start from now.
         self._last_scan = iface.catch_up() or self._last_scan
         first_tick = iface.tick
+        # Row i of the cycle is scanned at tick first_row + i; a realtime table's a tick later,
+        # its rows being addressed to the ticks after the newest scan and first seen one on (`stream`).
+        first_row = first_tick + 1 + int(plan.table is not None and iface.mode == ClockMode.REALTIME)
+        for placed in self.options.cycle_faults:
+            if placed.cycle == cycle:
+                spec = placed.at_tick(first_row + placed.row)
+                self.session.node.inject(spec)
+                self._event("inject", f"armed {spec} (cycle {cycle}, row {placed.row})", {"spec": spec})
         before, held = self._last_scan, self._held_row
         if plan.table is not None:
             command = self._checked(np.asarray(plan.table), cycle)
@@ -259,7 +275,8 @@ class Runner:
             summary["faults"] = [str(e) for e in faults]
         else:
             self.state.repeats = 0
-            self._keep_good(first_tick + 1, first_tick + len(scans))
+            if scans:
+                self._keep_good(scans[0].tick, scans[-1].tick)
             data = CycleData(cycle, command, self._on_command_scale(adc[:, self._feedback]), adc, first_tick,
                              iface.interval_s)
             summary.update(self.procedure.finish_cycle(data))

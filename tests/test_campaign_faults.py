@@ -100,27 +100,34 @@ def fault_spec(case: Case) -> str:
     the data only while the loop asks the spool to move: on the robot a quarter into its
     rise, while the axes accelerate; on the mill for 30 ticks, so that it spans a step of
     the square wave, which comes every 25 ticks.
+
+    On the embedded rig a fault is placed at a row of its cycle (``cycle=C,row=R``): a
+    realtime clock ticks on between cycles, so a tick counted from lockstep cycle lengths
+    lands early in a realtime run (the mill's stick 20-odd rows early). A rig in another
+    process takes ``tick=``, which is the same place in lockstep.
     """
     cycles = _cycles(case)
     starts = [sum(n for n, _ in cycles[:k]) for k in range(len(cycles))]
     n = cycles[0][0]
+
+    def at(cycle: int, offset: int, spec: str) -> str:
+        """``spec`` first shaping the scan of tick ``offset`` of ``cycle`` counted as in lockstep (row offset − 1)."""
+        place = f"tick={starts[cycle] + offset}" if case.remote else f"cycle={cycle},row={offset - 1}"
+        return f"{spec}:{place}" if ":" not in spec else f"{spec},{place}"
+
     if case.fault == "spike":
-        return f"spike:tick={starts[2] + 98}"
+        return at(2, 98, "spike")
     if case.fault == "valve-stick":
         stuck = case.cycles - 2
         if case.rig == "robot":  # a quarter into the rise, while the axes accelerate
             first, last = cycles[stuck][1]
-            return f"valve-stick:tick={starts[stuck] + first + (last - first) // 4}"
-        return f"valve-stick:tick={starts[stuck] + 36},ticks=30"
-    return {
-        "mux-slip": f"mux-slip:tick={starts[1] + n // 3}",
-        "drop": f"drop:tick={starts[1] + n // 2}",
-        "duplicate": f"duplicate:tick={starts[1] + 20}",
-        "delay": f"delay:tick={starts[1] + n // 2 + 7}",
-        "ref-drift": "ref-drift:gain=1.006",
-        "stop": f"stop:tick={starts[1] + n // 2}",
-        "error-frame": "error-frame:every=97",
-    }[case.fault]
+            return at(stuck, first + (last - first) // 4, "valve-stick")
+        return at(stuck, 36, "valve-stick:ticks=30")
+    placed = {"mux-slip": (1, n // 3), "drop": (1, n // 2), "duplicate": (1, 20), "delay": (1, n // 2 + 7),
+              "stop": (1, n // 2)}
+    if case.fault in placed:
+        return at(*placed[case.fault], case.fault)
+    return {"ref-drift": "ref-drift:gain=1.006", "error-frame": "error-frame:every=97"}[case.fault]
 
 
 def procedure_args(case: Case) -> list[str]:

@@ -8,6 +8,7 @@ frame or reach the next deadline (tick or heartbeat), act, repeat.
 
 from __future__ import annotations
 
+import copy
 import threading
 import time
 from collections import Counter
@@ -81,21 +82,42 @@ class RigNode:
 
     # --- faults ------------------------------------------------------------------------------
     def inject(self, text: str) -> None:
-        """Arm a fault now (``NAME[:KEY=VALUE,...]``); plant-level names go to the plant."""
-        spec = FaultSpec.parse(text)
+        """Arm a fault now (``NAME[:KEY=VALUE,...]``); plant-level names go to the plant.
+
+        Safe while the node serves from its own thread (the runner arms cycle-placed faults
+        so): arming is one list append or dict store, which the tick loop sees whole.
+        """
+        spec = _ticked(text)
         if not spec.node_level:
             self.plant.inject_fault(spec.name, dict(spec.params))
             return
-        trigger = Trigger(spec, self._fault_rng, _NODE_FAULT_EXTRA[spec.name])
+        trigger = self._node_trigger(spec)
         if spec.name == "ref-drift":
             if "gain" in spec.params:
-                if not 0.5 <= spec.params["gain"] <= 1.5:
-                    raise BadValue("fault 'ref-drift' gain", spec.params["gain"], "0.5..1.5")
                 self._gain = spec.params["gain"]
             self._drift_rate = spec.params.get("rate", 0.0)
             self.injected["ref-drift"] += 1
             return
         self._triggers[spec.name] = trigger
+
+    def check(self, text: str) -> None:
+        """Raise what `inject` would raise for ``text``, arming nothing (a copy of the plant takes a plant fault).
+
+        Raises:
+            BadValue: malformed text, an unknown fault, parameter or value.
+        """
+        spec = _ticked(text)
+        if spec.node_level:
+            self._node_trigger(spec)
+        else:
+            copy.deepcopy(self.plant).inject_fault(spec.name, dict(spec.params))
+
+    def _node_trigger(self, spec: FaultSpec) -> Trigger:
+        trigger = Trigger(spec, self._fault_rng, _NODE_FAULT_EXTRA[spec.name])
+        gain = spec.params.get("gain") if spec.name == "ref-drift" else None
+        if gain is not None and not 0.5 <= gain <= 1.5:
+            raise BadValue("fault 'ref-drift' gain", gain, "0.5..1.5")
+        return trigger
 
     def fault_counts(self) -> dict[str, int]:
         """How often each fault fired, node-level and plant-level."""
@@ -371,6 +393,16 @@ class RigNode:
 
     def _cmd_dac_read(self, s: dict) -> tuple[Status, dict]:
         return Status.OK, {f"Dac{i}": int(c) for i, c in enumerate(self.dac_out)}
+
+
+def _ticked(text: str) -> FaultSpec:
+    """The parsed fault, refused when it is placed by cycle: only a bench run knows its cycles."""
+    spec = FaultSpec.parse(text)
+    placed = [key for key in ("cycle", "row") if key in spec.params]
+    if placed:
+        raise BadValue(f"fault {spec.name!r} parameter", placed[0],
+                       "tick=N here: cycle= and row= place a fault from `bench run --fault` on the embedded rig")
+    return spec
 
 
 def _none() -> frozenset[str]:

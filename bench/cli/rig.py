@@ -52,7 +52,11 @@ def _serve(args: argparse.Namespace) -> int:
 
     profile = load_profile(args.rig)
     bus = drivers.open_bus(args.transport)
-    node = RigNode(bus, profile, make_plant(profile, args.seed), node=args.node, seed=args.seed, faults=args.fault)
+    try:
+        node = RigNode(bus, profile, make_plant(profile, args.seed), node=args.node, seed=args.seed, faults=args.fault)
+    except BaseException:
+        bus.shutdown()  # a bad fault spec must not leave the bus open
+        raise
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())

@@ -67,7 +67,8 @@ def add_common(p: argparse.ArgumentParser) -> None:
     g.add_argument("--interval", type=float, default=None, help="sample interval, s (default: the profile's)")
     g.add_argument("--seed", type=int, default=0, help="seed of the embedded rig's noise and faults (default 0)")
     g.add_argument("--fault", action="append", default=[], metavar="SPEC",
-                   help="arm a fault on the embedded rig, e.g. mux-slip:rate=0.01 (repeatable)")
+                   help="arm a fault on the embedded rig, e.g. mux-slip:rate=0.01, or place it at a row of a "
+                        "cycle, e.g. valve-stick:cycle=4,row=35,ticks=30 (repeatable)")
     g.add_argument("--motion", default=None, help="shipped motion name or path to a motion .toml")
     g.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                    help="set a motion parameter, e.g. rise=1.5 (repeatable)")
@@ -143,6 +144,7 @@ def run_metadata(args: argparse.Namespace, procedure: str, rig: str, transport: 
 
 def execute(args: argparse.Namespace, build: Callable[[argparse.Namespace, Any], Any]) -> int:
     """Open the rig and the log, run the procedure, report. Owns every exit path."""
+    from bench.fault_placement import split_faults
     from bench.runner import RunOptions, Runner
     from bench.session import open_rig
     from logs.writer import RunLog
@@ -154,14 +156,17 @@ def execute(args: argparse.Namespace, build: Callable[[argparse.Namespace, Any],
         signal.signal(signal.SIGTERM, _terminate)
     params = parse_params(args.param)
     out = args.out or default_log_path(args.procedure, args.rig)
+    armed, placed = split_faults(args.fault)
     with open_rig(args.rig, args.transport, seed=args.seed, mode=args.mode, interval_s=args.interval,
-                  faults=args.fault, node=args.node, plant_params=parse_plant_params(args.plant_param)) as rig:
+                  faults=armed, node=args.node, plant_params=parse_plant_params(args.plant_param)) as rig:
         args.params = params
         proc = build(args, rig)
         run_meta = run_metadata(args, args.procedure, rig.profile.name, args.transport, rig.iface.interval_s)
-        log = RunLog(out, run=run_meta)
-        runner = Runner(rig, proc, log, RunOptions(max_cycles=args.max_cycles, window=args.window),
+        # The runner checks its inputs (the scan list, placed faults) before a log file exists.
+        runner = Runner(rig, proc, None, RunOptions(max_cycles=args.max_cycles, window=args.window,
+                                                    cycle_faults=tuple(placed)),
                         on_cycle=None if args.quiet else _progress)
+        runner.log = log = RunLog(out, run=run_meta)
         interrupted = False
         attach(log, proc, "attachments")
         try:

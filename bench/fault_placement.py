@@ -1,0 +1,73 @@
+"""Faults placed at a row of a cycle, for the embedded rig: ``NAME:cycle=C,row=R[,KEY=VALUE...]``.
+
+A rig's faults fire at a scan tick (``tick=T``), which the node counts from its clock's start.
+In lockstep a cycle's ticks follow from the cycles before it, but a realtime clock ticks on
+through the pause between two cycles (the runner logs and plans while the node runs), so the
+tick at which a given row of a given cycle is scanned is known only once that cycle starts.
+``cycle=C,row=R`` is turned into ``tick=`` there by the runner, which arms the fault on the
+embedded node: the fault first shapes the scan of row ``R`` of the cycle numbered ``C`` (as
+logged, repeats included), in either clock mode.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from dataclasses import dataclass
+
+from drivers.errors import BadValue
+from virtual_rig.faults import FaultSpec
+
+_PLACEMENT = ("cycle", "row")
+_TICK_TRIGGERS = ("tick", "rate", "every")
+
+
+@dataclass(frozen=True)
+class CycleFault:
+    """A fault to arm when cycle ``cycle`` starts, firing at its row ``row``.
+
+    Attributes:
+        cycle: the cycle's number, as the runner numbers (and logs) cycles.
+        row: the row (sample) of that cycle whose scan the fault first shapes.
+        spec: the fault without its placement, e.g. ``"valve-stick:ticks=30"``.
+    """
+
+    cycle: int
+    row: int
+    spec: str
+
+    @classmethod
+    def parse(cls, text: str) -> CycleFault | None:
+        """The placement in ``text``, or None when it has neither ``cycle`` nor ``row``.
+
+        Raises:
+            BadValue: only one of ``cycle`` and ``row``, either not a whole number ≥ 0, or a
+                tick trigger (``tick``, ``rate``, ``every``) beside them.
+        """
+        spec = FaultSpec.parse(text)
+        if not any(key in spec.params for key in _PLACEMENT):
+            return None
+        for key in _PLACEMENT:
+            value = spec.params.get(key)
+            if value is None or value < 0 or value != int(value):
+                raise BadValue(f"fault {spec.name!r} {key}", value, "a whole number ≥ 0 (cycle= and row= go together)")
+        clash = [key for key in _TICK_TRIGGERS if key in spec.params]
+        if clash:
+            raise BadValue(f"fault {spec.name!r} parameter", clash[0], "cycle= and row= place the fault; no tick trigger")
+        rest = ",".join(f"{k}={v!r}" for k, v in spec.params.items() if k not in _PLACEMENT)
+        return cls(int(spec.params["cycle"]), int(spec.params["row"]), f"{spec.name}:{rest}" if rest else spec.name)
+
+    def at_tick(self, tick: int) -> str:
+        """The fault spec firing at scan ``tick`` (``NAME:...,tick=T``)."""
+        return f"{self.spec}{',' if ':' in self.spec else ':'}tick={tick}"
+
+
+def split_faults(texts: Iterable[str]) -> tuple[list[str], list[CycleFault]]:
+    """``(armed from the start, placed in cycles)`` of the ``--fault`` specs, in their order."""
+    now, later = [], []
+    for text in texts:
+        placed = CycleFault.parse(text)
+        if placed is None:
+            now.append(text)
+        else:
+            later.append(placed)
+    return now, later
