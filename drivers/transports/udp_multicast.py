@@ -68,8 +68,11 @@ class OwnFramesDroppedBus(UdpMulticastBus):
                        (0x06, 0, 0, 0),              # ret 0: drop
                        (0x06, 0, 0, 0xFFFFFFFF)]     # ret all: keep the whole datagram
             code = ctypes.create_string_buffer(b"".join(struct.pack("HBBI", *op) for op in program))
-            self._multicast._socket.setsockopt(socket.SOL_SOCKET, _SO_ATTACH_FILTER,
-                                               struct.pack("HL", len(program), ctypes.addressof(code)))
+            # A filter belongs to the socket, not the descriptor: set it through a duplicate of
+            # the receiving socket's public `fileno()`, then close the duplicate.
+            with socket.fromfd(self.fileno(), socket.AF_INET6, socket.SOCK_DGRAM) as receiving:
+                receiving.setsockopt(socket.SOL_SOCKET, _SO_ATTACH_FILTER,
+                                     struct.pack("HL", len(program), ctypes.addressof(code)))
         except OSError:
             self._tx.close()
             super().shutdown()
