@@ -11,6 +11,7 @@ logged, repeats included), in either clock mode.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable
 from dataclasses import dataclass
 
@@ -48,11 +49,13 @@ class CycleFault:
             return None
         for key in _PLACEMENT:
             value = spec.params.get(key)
-            if value is None or value < 0 or value != int(value):
-                raise BadValue(f"fault {spec.name!r} {key}", value, "a whole number ≥ 0 (cycle= and row= go together)")
+            if value is None or not math.isfinite(value) or value < 0 or value != int(value):
+                raise BadValue(f"fault {spec.name!r} {key}", value,
+                               "a whole number ≥ 0 (cycle= and row= go together)")
         clash = [key for key in _TICK_TRIGGERS if key in spec.params]
         if clash:
-            raise BadValue(f"fault {spec.name!r} parameter", clash[0], "cycle= and row= place the fault; no tick trigger")
+            raise BadValue(f"fault {spec.name!r} parameter", clash[0],
+                           "cycle= and row= place the fault; no tick trigger")
         rest = ",".join(f"{k}={v!r}" for k, v in spec.params.items() if k not in _PLACEMENT)
         return cls(int(spec.params["cycle"]), int(spec.params["row"]), f"{spec.name}:{rest}" if rest else spec.name)
 

@@ -95,7 +95,8 @@ def test_the_placement_is_parsed_apart_from_the_fault_and_bad_placements_are_nam
     assert later == [CycleFault(4, 35, "valve-stick:ticks=30.0"), CycleFault(2, 0, "drop")]
     assert later[0].at_tick(1662) == "valve-stick:ticks=30.0,tick=1662" and later[1].at_tick(9) == "drop:tick=9"
     for text, named in (("valve-stick:cycle=4", "row"), ("drop:row=3", "cycle"), ("drop:cycle=1.5,row=2", "cycle"),
-                        ("drop:cycle=1,row=-2", "row"), ("drop:cycle=1,row=2,tick=7", "tick"),
+                        ("drop:cycle=1,row=-2", "row"), ("drop:cycle=inf,row=2", "cycle"),
+                        ("drop:cycle=1,row=nan", "row"), ("drop:cycle=1,row=2,tick=7", "tick"),
                         ("spike:cycle=1,row=2,rate=0.1", "rate")):
         with pytest.raises(BadValue, match=named):
             CycleFault.parse(text)
@@ -107,8 +108,8 @@ def test_a_bad_placed_fault_is_refused_before_the_run_starts_and_leaves_no_log(t
                  "--out", str(log), "--quiet"])
     assert code == 2 and "valve-stik" in capsys.readouterr().err
     assert not log.exists()
-    code = main(["run", "play", "--rig", "mill", "--motion", "mill-square", "--fault", "valve-stick:cycle=1,row=3,tiks=4",
-                 "--out", str(log), "--quiet"])
+    code = main(["run", "play", "--rig", "mill", "--motion", "mill-square",
+                 "--fault", "valve-stick:cycle=1,row=3,tiks=4", "--out", str(log), "--quiet"])
     assert code == 2 and "tiks" in capsys.readouterr().err and not log.exists()
 
 
