@@ -11,12 +11,10 @@ logged, repeats included), in either clock mode.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Iterable
 from dataclasses import dataclass
 
 from drivers.errors import BadValue
-from virtual_rig.faults import FaultSpec
 
 _PLACEMENT = ("cycle", "row")
 _TICK_TRIGGERS = ("tick", "rate", "every")
@@ -40,24 +38,34 @@ class CycleFault:
     def parse(cls, text: str) -> CycleFault | None:
         """The placement in ``text``, or None when it has neither ``cycle`` nor ``row``.
 
+        Only the placement is read here; the rest of the spec is kept as written, for the
+        node to check (the runner has it check every placed fault before the run starts).
+
         Raises:
             BadValue: only one of ``cycle`` and ``row``, either not a whole number ≥ 0, or a
                 tick trigger (``tick``, ``rate``, ``every``) beside them.
         """
-        spec = FaultSpec.parse(text)
-        if not any(key in spec.params for key in _PLACEMENT):
+        name, _, rest = text.strip().partition(":")
+        items = [item.strip() for item in rest.split(",") if item.strip()]
+        keys = [item.partition("=")[0].strip() for item in items]
+        if not any(key in keys for key in _PLACEMENT):
             return None
+        place = {}
         for key in _PLACEMENT:
-            value = spec.params.get(key)
-            if value is None or not math.isfinite(value) or value < 0 or value != int(value):
-                raise BadValue(f"fault {spec.name!r} {key}", value,
-                               "a whole number ≥ 0 (cycle= and row= go together)")
-        clash = [key for key in _TICK_TRIGGERS if key in spec.params]
+            values = [item.partition("=")[2].strip() for item, k in zip(items, keys) if k == key]
+            try:
+                value = int(values[0]) if len(values) == 1 else None
+            except ValueError:
+                value = None
+            if value is None or value < 0:
+                raise BadValue(f"fault {name!r} {key}", values[0] if values else None,
+                               "a whole number ≥ 0, given once (cycle= and row= go together)")
+            place[key] = value
+        clash = [key for key in keys if key in _TICK_TRIGGERS]
         if clash:
-            raise BadValue(f"fault {spec.name!r} parameter", clash[0],
-                           "cycle= and row= place the fault; no tick trigger")
-        rest = ",".join(f"{k}={v!r}" for k, v in spec.params.items() if k not in _PLACEMENT)
-        return cls(int(spec.params["cycle"]), int(spec.params["row"]), f"{spec.name}:{rest}" if rest else spec.name)
+            raise BadValue(f"fault {name!r} parameter", clash[0], "cycle= and row= place the fault; no tick trigger")
+        kept = [item for item, key in zip(items, keys) if key not in _PLACEMENT]
+        return cls(place["cycle"], place["row"], f"{name}:{','.join(kept)}" if kept else name)
 
     def at_tick(self, tick: int) -> str:
         """The fault spec firing at scan ``tick`` (``NAME:...,tick=T``)."""

@@ -92,11 +92,11 @@ def test_the_good_ticks_the_runner_counts_are_the_scans_it_logged_in_realtime_to
 def test_the_placement_is_parsed_apart_from_the_fault_and_bad_placements_are_named():
     now, later = split_faults(["mux-slip:rate=0.01", "valve-stick:cycle=4,row=35,ticks=30", "drop:row=0,cycle=2"])
     assert now == ["mux-slip:rate=0.01"]
-    assert later == [CycleFault(4, 35, "valve-stick:ticks=30.0"), CycleFault(2, 0, "drop")]
-    assert later[0].at_tick(1662) == "valve-stick:ticks=30.0,tick=1662" and later[1].at_tick(9) == "drop:tick=9"
+    assert later == [CycleFault(4, 35, "valve-stick:ticks=30"), CycleFault(2, 0, "drop")]
+    assert later[0].at_tick(1662) == "valve-stick:ticks=30,tick=1662" and later[1].at_tick(9) == "drop:tick=9"
     for text, named in (("valve-stick:cycle=4", "row"), ("drop:row=3", "cycle"), ("drop:cycle=1.5,row=2", "cycle"),
                         ("drop:cycle=1,row=-2", "row"), ("drop:cycle=inf,row=2", "cycle"),
-                        ("drop:cycle=1,row=nan", "row"), ("drop:cycle=1,row=2,tick=7", "tick"),
+                        ("drop:cycle=1,row=nan", "row"), ("drop:cycle=1,cycle=2,row=0", "cycle"), ("drop:cycle=1,row=2,tick=7", "tick"),
                         ("spike:cycle=1,row=2,rate=0.1", "rate")):
         with pytest.raises(BadValue, match=named):
             CycleFault.parse(text)
