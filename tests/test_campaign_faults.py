@@ -187,22 +187,22 @@ def check(case: Case, result: dict) -> dict:
     if case.remote:
         # The run itself cannot know; the rig's record and the log read back can.
         assert result["bad_samples_logged"] is None and "another process" in result["bad_samples_basis"]
-        assert result["record_bad_samples"] == 0, result
+        assert result["record_bad_samples"] == 0, f"{result['record_bad_samples']} bad samples logged as good: {result}"
         injected = result["record_injected"].get(case.fault, 0)
     else:
-        assert result["bad_samples_logged"] == 0, result
+        assert result["bad_samples_logged"] == 0, f"{result['bad_samples_logged']} bad samples logged as good: {result}"
         injected = faults.get(case.fault, {}).get("injected", 0)
     if case.fault == "stop":
         assert result["verdict"] == "fault" and result["stopped_by"] in ("RigFault", "LinkTimeout")
     else:
-        assert result["verdict"] not in ("fault", "interrupted"), result
+        assert result["verdict"] not in ("fault", "interrupted"), f"run ended {result['verdict']}: {result}"
     entry = faults.get(case.fault)
     assert entry is not None, f"{case.fault} neither injected nor detected: {faults}"
     assert injected >= 1
     if case.fault == "ref-drift":
         assert entry["detected"] >= result["cycles"]  # every scan after the drift was corrected
     else:
-        assert entry["detected"] == injected, (injected, entry)
+        assert entry["detected"] == injected, f"injected {injected}, detected {entry['detected']}"
     bad = result["record_bad_samples"] if case.remote else result["bad_samples_logged"]
     return {"case": case.id, "injected": injected, "detected": entry["detected"], "action": entry["action"],
             "verdict": result["verdict"], "cycles": result["cycles"], "attempted": result["cycles_attempted"],
@@ -305,8 +305,9 @@ def _matrix(cases: list[Case]) -> int:
             except AssertionError as exc:
                 failed += 1
                 entry = result["faults"].get(case.fault, {})
+                reason = (str(exc) or "assertion").splitlines()[0].split(": {")[0][:80]  # the result dict cut off
                 row = {"case": case.id + " **FAILED**", "injected": entry.get("injected"),
-                       "detected": entry.get("detected"), "action": (str(exc) or "assertion").splitlines()[0][:80],
+                       "detected": entry.get("detected"), "action": reason,
                        "verdict": result["verdict"], "cycles": result["cycles"],
                        "attempted": result["cycles_attempted"],
                        "bad_samples_logged": result.get("record_bad_samples", result["bad_samples_logged"])}
