@@ -265,3 +265,26 @@ def test_learn_from_its_tab_shows_cycle_rows_and_a_falling_error(tmp_path):
         assert history[-1][axis] < history[0][axis] / 3  # the error fell cycle by cycle
     messages, metadata, _ = read_log(log)
     assert metadata["run"]["procedure"] == "learn" and metadata["result"]["verdict"] == "ok"
+
+
+def test_a_fault_placed_at_a_row_of_a_cycle_fires_in_that_cycle_of_each_run(tmp_path):
+    logs = [tmp_path / "first.mcap", tmp_path / "second.mcap"]
+
+    async def script(app: BenchConsole, pilot: Pilot) -> None:
+        for log in logs:
+            await fill(app, pilot, cycles="3", out=str(log))
+            app.last_result = None
+            await pilot.press("f5")
+            await until(pilot, lambda: app.last_result is not None, "the run to end")
+
+    app = drive(script, faults=["drop:cycle=1,row=20"])
+    lost = []
+    for log in logs:
+        messages, metadata, _ = read_log(log)
+        armed = [m for t, m in messages if t == "/bench/event" and m["kind"] == "inject"]
+        assert len(armed) == 1 and "(cycle 1, row 20)" in armed[0]["message"]
+        verdicts = [m["verdict"] for t, m in messages if t == "/bench/cycle"]
+        assert verdicts[:3] == ["ok", "repeat", "ok"]  # the lost scan spoiled cycle 1, which ran again
+        lost.append(metadata["result"]["link"]["lost"])
+    assert lost == [1, 2]  # one scan lost a run (the console's link counts over its session)
+    assert app.last_result["verdict"] == "ok"

@@ -26,6 +26,7 @@ from typing import Any
 
 from bench.cli.procedures import ProcedureSpec
 from bench.cli.run import attach, default_log_path, parse_plant_params, run_metadata
+from bench.fault_placement import split_faults
 from bench.motion import parse_params
 from bench.runner import RunOptions, Runner, RunState
 from bench.session import RigSession, open_rig, resolve_profile
@@ -57,7 +58,8 @@ class RigLink:
         transport: transport URL (bare ``"virtual"`` is the embedded rig).
         seed: seed of the embedded rig's noise and faults.
         node: node id 1..15.
-        faults: fault specs armed on the embedded rig.
+        faults: fault specs armed on the embedded rig; one placed at a row of a cycle
+            (``cycle=C,row=R``) is armed in that cycle of every run.
         plant_params: ``KEY=VALUE`` overrides of the embedded rig's plant (``--plant-param``).
         feed: where runs, events and rig snapshots go.
     """
@@ -168,7 +170,7 @@ class RigLink:
         done = (lambda: self._shutdown.is_set() or cancelled.is_set()) if cancelled else self._shutdown.is_set
         try:
             with open_rig(self.profile, self.transport, seed=self.seed, node=self.node,
-                          faults=self.faults) as session:  # the profile already carries the plant overrides
+                          faults=split_faults(self.faults)[0]) as session:  # the profile carries the plant overrides
                 self.session = session
                 ident = session.iface.identify()
                 self._identity = {"node": ident.node, "protocol": ident.protocol, "dacs": ident.dac_count}
@@ -232,14 +234,15 @@ class RigLink:
         out = args.out or default_log_path(spec.name, self.rig)
         run_meta = run_metadata(args, spec.name, self.profile.name, self.transport, iface.interval_s, console=True)
         try:
+            options = RunOptions(max_cycles=args.max_cycles, window=args.window,
+                                 cycle_faults=tuple(split_faults(args.fault)[1]))
+            runner = Runner(run_session, procedure, None, options, on_cycle=self._on_cycle)
             run_log = RunLog(out, run=run_meta)
         except BenchError as exc:
             self._end_refused(iface, f"{spec.name} not started: {exc}")
             return
         self.feed.snapshot = self._snapshot
-        log = FeedLog(run_log, self.feed)
-        runner = Runner(run_session, procedure, log, RunOptions(max_cycles=args.max_cycles, window=args.window),
-                        on_cycle=self._on_cycle)
+        runner.log = log = FeedLog(run_log, self.feed)
         with self._lock:
             self._runner, self._log, self._last_t = runner, log, 0.0
             if self._paused:

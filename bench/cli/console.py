@@ -17,7 +17,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--node", type=int, default=1, help="node id 1..15 (default 1)")
     p.add_argument("--seed", type=int, default=0, help="seed of the embedded rig's noise and faults (default 0)")
     p.add_argument("--fault", action="append", default=[], metavar="SPEC",
-                   help="arm a fault on the embedded rig, e.g. mux-slip:rate=0.01 (repeatable)")
+                   help="arm a fault on the embedded rig, e.g. mux-slip:rate=0.01, or place it at a row of a "
+                        "cycle of every run, e.g. drop:cycle=1,row=20 (repeatable)")
     p.add_argument("--plant-param", action="append", default=[], metavar="KEY=VALUE",
                    help="override a [plant] key of the embedded rig's profile, e.g. payload_kg=16.2 (repeatable)")
     p.set_defaults(func=_console)
