@@ -288,3 +288,16 @@ def test_a_fault_placed_at_a_row_of_a_cycle_fires_in_that_cycle_of_each_run(tmp_
         lost.append(metadata["result"]["link"]["lost"])
     assert lost == [1, 2]  # one scan lost a run (the console's link counts over its session)
     assert app.last_result["verdict"] == "ok"
+
+
+def test_a_bad_placed_fault_refuses_the_run_and_writes_no_log(tmp_path):
+    log = tmp_path / "never.mcap"
+
+    async def script(app: BenchConsole, pilot: Pilot) -> None:
+        await fill(app, pilot, cycles="3", out=str(log))
+        await pilot.press("f5")
+        await until(pilot, lambda: app.last_result is not None, "the start to be refused")
+
+    app = drive(script, faults=["drop:cycle=1,row=20,tiks=3"])
+    assert app.last_result["verdict"] == "refused" and "tiks" in app.last_result["message"]
+    assert not log.exists()
