@@ -43,9 +43,12 @@ class CycleData:
             the feedback ADC codes themselves where DAC and ADC share a calibration (the
             robot), else converted through both calibrations (the mill's −1 V/mm reference
             against its −2 V/mm position channel), so ``command − response`` is the error.
-            Row i is the scan that answers command row i (one interval later).
+            Row i is the scan that answers command row i (one interval later) — except in a
+            realtime closed loop, where row i is the scan of the tick command i is latched
+            at, so it answers command i − 1 (a sampled loop's one-interval computation delay).
         adc: every scanned channel's codes, shape (n_ticks, n_channels).
-        first_tick: tick at which command row 0 was latched.
+        first_tick: the newest scan's tick when the cycle began; command row 0 is latched at
+            it in lockstep, at the tick after it in realtime.
         interval_s: sample interval, s.
     """
 
