@@ -64,6 +64,14 @@ async def fill(app: BenchConsole, pilot: Pilot, **values: str) -> None:
     await pilot.pause()
 
 
+async def play_to_end(app: BenchConsole, pilot: Pilot, what: str, **values: str) -> None:
+    """Fill the play form, start it (F5) and wait until that run has ended or was refused."""
+    await fill(app, pilot, **values)
+    app.last_result = None
+    await pilot.press("f5")
+    await until(pilot, lambda: app.last_result is not None, what)
+
+
 def read_log(path: Path) -> tuple[list[tuple[str, dict]], dict, object]:
     with open(path, "rb") as f:
         reader = make_reader(f)
@@ -77,9 +85,7 @@ def test_play_run_shows_cycles_live_and_writes_the_log(tmp_path):
     log = tmp_path / "play.mcap"
 
     async def script(app: BenchConsole, pilot: Pilot) -> None:
-        await fill(app, pilot, cycles="3", out=str(log))
-        await pilot.press("f5")
-        await until(pilot, lambda: app.last_result is not None, "the run to end")
+        await play_to_end(app, pilot, "the run to end", cycles="3", out=str(log))
         await pilot.pause()
         assert app.query_one(CycleTable).row_count == 3
         assert app.query_one(LiveView).cycle == 2
@@ -146,10 +152,7 @@ def test_emergency_stop_puts_the_dacs_at_safe_codes_and_is_logged(tmp_path):
         assert "estop" in app.query_one(EventLog).kinds
         # The rig takes the next run after an emergency stop (the clock is started again).
         seen["estop"] = app.last_result
-        app.last_result = None
-        await fill(app, pilot, cycles="1", out=str(tmp_path / "after.mcap"))
-        await pilot.press("f5")
-        await until(pilot, lambda: app.last_result is not None, "the run after the emergency stop")
+        await play_to_end(app, pilot, "the run after the emergency stop", cycles="1", out=str(tmp_path / "after.mcap"))
         assert app.last_result["verdict"] == "ok"
 
     drive(script)
@@ -272,10 +275,7 @@ def test_a_fault_placed_at_a_row_of_a_cycle_fires_in_that_cycle_of_each_run(tmp_
 
     async def script(app: BenchConsole, pilot: Pilot) -> None:
         for log in logs:
-            await fill(app, pilot, cycles="3", out=str(log))
-            app.last_result = None
-            await pilot.press("f5")
-            await until(pilot, lambda: app.last_result is not None, "the run to end")
+            await play_to_end(app, pilot, "the run to end", cycles="3", out=str(log))
 
     app = drive(script, faults=["drop:cycle=1,row=20"])
     lost = []
@@ -294,9 +294,7 @@ def test_a_bad_placed_fault_refuses_the_run_and_writes_no_log(tmp_path):
     log = tmp_path / "never.mcap"
 
     async def script(app: BenchConsole, pilot: Pilot) -> None:
-        await fill(app, pilot, cycles="3", out=str(log))
-        await pilot.press("f5")
-        await until(pilot, lambda: app.last_result is not None, "the start to be refused")
+        await play_to_end(app, pilot, "the start to be refused", cycles="3", out=str(log))
 
     app = drive(script, faults=["drop:cycle=1,row=20,tiks=3"])
     assert app.last_result["verdict"] == "refused" and "tiks" in app.last_result["message"]
