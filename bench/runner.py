@@ -333,7 +333,7 @@ class Runner:
         # of its own tick being on the bus before it was sent (`_closed_loop` keeps the rows),
         # so the test relates the response to what the DAC held instead. (Open-loop tables are
         # streamed ahead: a row misses its tick only after a stall of the whole window.)
-        late = plan.table is None and bool(late_rows)
+        late = bool(late_rows)  # only a closed loop has any
         if late and (held := held_commands(command, late_rows, prior[0] if prior else None)) is not None:
             sent, late = self._on_feedback_scale(held), False
         if v.check_stuck_valve and not found and not late:  # a spike moves the response too
