@@ -11,13 +11,12 @@ logged, repeats included), in either clock mode.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable
 from dataclasses import dataclass
 
 from drivers.errors import BadValue
-
-_PLACEMENT = ("cycle", "row")
-_TICK_TRIGGERS = ("tick", "rate", "every")
+from drivers.fault_spec import PLACEMENT_KEYS, TICK_TRIGGER_KEYS, FaultSpec
 
 
 @dataclass(frozen=True)
@@ -38,38 +37,31 @@ class CycleFault:
     def parse(cls, text: str) -> CycleFault | None:
         """The placement in ``text``, or None when it has neither ``cycle`` nor ``row``.
 
-        Only the placement is read here; the rest of the spec is kept as written, for the
+        Only the placement is checked here; the fault's own name and parameters are for the
         node to check (the runner has it check every placed fault before the run starts).
 
         Raises:
-            BadValue: only one of ``cycle`` and ``row``, either not a whole number ≥ 0, or a
-                tick trigger (``tick``, ``rate``, ``every``) beside them.
+            BadValue: a malformed spec, only one of ``cycle`` and ``row``, either not a whole
+                number ≥ 0, or a tick trigger (``tick``, ``rate``, ``every``) beside them.
         """
-        name, _, rest = text.strip().partition(":")
-        items = [item.strip() for item in rest.split(",") if item.strip()]
-        keys = [item.partition("=")[0].strip() for item in items]
-        if not any(key in keys for key in _PLACEMENT):
+        fault = FaultSpec.parse(text)
+        params = dict(fault.params)
+        if not any(key in params for key in PLACEMENT_KEYS):
             return None
-        place = {}
-        for key in _PLACEMENT:
-            values = [item.partition("=")[2].strip() for item, k in zip(items, keys) if k == key]
-            try:
-                value = int(values[0]) if len(values) == 1 else None
-            except ValueError:
-                value = None
-            if value is None or value < 0:
-                raise BadValue(f"fault {name!r} {key}", values[0] if values else None,
-                               "a whole number ≥ 0, given once (cycle= and row= go together)")
-            place[key] = value
-        clash = [key for key in keys if key in _TICK_TRIGGERS]
+        place = {key: params.pop(key, None) for key in PLACEMENT_KEYS}
+        for key, value in place.items():
+            if value is None or not math.isfinite(value) or not value.is_integer() or value < 0:
+                raise BadValue(f"fault {fault.name!r} {key}", value,
+                               "a whole number ≥ 0 (cycle= and row= go together)")
+        clash = [key for key in params if key in TICK_TRIGGER_KEYS]
         if clash:
-            raise BadValue(f"fault {name!r} parameter", clash[0], "cycle= and row= place the fault; no tick trigger")
-        kept = [item for item, key in zip(items, keys) if key not in _PLACEMENT]
-        return cls(place["cycle"], place["row"], f"{name}:{','.join(kept)}" if kept else name)
+            raise BadValue(f"fault {fault.name!r} parameter", clash[0], "cycle= and row= place the fault; no tick trigger")
+        return cls(int(place["cycle"]), int(place["row"]), str(FaultSpec(fault.name, params)))
 
     def at_tick(self, tick: int) -> str:
         """The fault spec firing at scan ``tick`` (``NAME:...,tick=T``)."""
-        return f"{self.spec}{',' if ':' in self.spec else ':'}tick={tick}"
+        fault = FaultSpec.parse(self.spec)
+        return str(FaultSpec(fault.name, {**fault.params, "tick": tick}))
 
 
 def split_faults(texts: Iterable[str]) -> tuple[list[str], list[CycleFault]]:

@@ -231,12 +231,9 @@ class Runner:
         # A realtime clock ticked on through the pause since the last cycle: start from now.
         self._last_scan = iface.catch_up() or self._last_scan
         first_tick = iface.tick
-        # Row i of the cycle is scanned at tick first_row + i; a realtime table's a tick later,
-        # its rows being addressed to the ticks after the newest scan and first seen one on (`stream`).
-        first_row = first_tick + 1 + int(plan.table is not None and iface.mode == ClockMode.REALTIME)
         for placed in self.options.cycle_faults:
             if placed.cycle == cycle:
-                spec = placed.at_tick(first_row + placed.row)
+                spec = placed.at_tick(iface.answer_tick(streamed=plan.table is not None) + placed.row)
                 self.session.node.inject(spec)
                 self._event("inject", f"armed {spec} (cycle {cycle}, row {placed.row})", {"spec": spec})
         before, held = self._last_scan, self._held_row

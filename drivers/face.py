@@ -96,6 +96,15 @@ class InterfaceBase:
         """
         return None
 
+    def answer_tick(self, *, streamed: bool) -> int:
+        """The tick whose scan answers the next command: row 0 of a `stream` if ``streamed``, else an `exchange`.
+
+        Row i of either is answered ``i`` ticks later. This default, the tick after the newest
+        scan, holds for a link whose commands each trigger the tick they shape (the GPIB face).
+        """
+        self._check_running()
+        return self._tick + 1
+
     @property
     def channels(self) -> list:
         """The profile ADC channels of scan slots 1.. (None for inputs the profile does not name)."""

@@ -241,6 +241,16 @@ class CanInterface(InterfaceBase):
             self.counters.late_commands += 1
         return scan
 
+    def answer_tick(self, *, streamed: bool) -> int:
+        """The tick whose scan answers the next command: row 0 of a `stream` if ``streamed``, else an `exchange`.
+
+        Row i of either is answered ``i`` ticks later. An `exchange` waits for the scan after
+        the newest; a stream's row 0 goes to the tick after the newest in realtime, so it is
+        first seen in the scan after that one.
+        """
+        self._check_running()
+        return self._tick + 1 + (self._lead if streamed else 0)
+
     def stream(self, table: np.ndarray | Sequence[Sequence[int]], window: int = 8,
                abort: Callable[[], bool] | None = None) -> StreamResult:
         """Play an open-loop ``table`` (rows of codes) with up to ``window`` DAC frames in flight.

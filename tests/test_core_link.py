@@ -150,6 +150,31 @@ def test_ref_drift_is_corrected_ratiometrically():
         assert np.abs(drifted.codes - clean).max() <= 1
 
 
+@pytest.mark.parametrize("mode", ["lockstep", "realtime"])
+def test_answer_tick_is_the_tick_of_the_scan_answering_row_0(mode):
+    # The runner places faults by row with it; a realtime table is first seen a tick later.
+    with open_rig("demo", mode=mode, interval_s=0.02) as rig:
+        iface = rig.iface
+        iface.catch_up()
+        expected = iface.answer_tick(streamed=True)
+        scans = iface.stream([[2048, 2048]] * 5).scans
+        assert [s.tick for s in scans] == list(range(expected, expected + 5))
+        iface.catch_up()
+        expected = iface.answer_tick(streamed=False)
+        assert [iface.exchange([2048, 2048]).tick for _ in range(3)] == list(range(expected, expected + 3))
+
+
+def test_ref_drift_placed_at_a_tick_starts_at_that_scan():
+    with open_rig("demo", seed=5, faults=["ref-drift:gain=1.005,tick=40"]) as rig:
+        refs = [rig.iface.exchange([3000, 1500]).ref for _ in range(60)]
+        assert set(refs[:39]) == {rig.profile.ref_code}  # scans of ticks 1..39
+        assert set(refs[39:]) == {round(rig.profile.ref_code * 1.005)}
+        assert rig.node.fault_counts()["ref-drift"] == 1
+    with pytest.raises(BadValue, match="every"):
+        with open_rig("demo", faults=["ref-drift:gain=1.005,every=40"]):
+            pass
+
+
 def test_node_stop_is_a_clear_fault_not_a_hang():
     with open_rig("demo", faults=["stop:tick=5"], timeout_s=0.2) as rig:
         with pytest.raises((RigFault, drivers.LinkTimeout)):

@@ -1,4 +1,5 @@
-"""Fault injection specs (SPEC §5.3): ``NAME[:KEY=VALUE,...]``, e.g. ``mux-slip:rate=0.01``.
+"""The rig's faults (SPEC §5.3) and when they fire; their specs (``mux-slip:rate=0.01``) are
+``drivers.fault_spec.FaultSpec``.
 
 Node-level faults are the node's own business (MUX, frames, ADC reference, the node itself);
 any other name is handed to the plant (``spike``, ``valve-stick``). Every fault counts how
@@ -7,53 +8,21 @@ often it fired so tests can compare injected with detected.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
-from dataclasses import dataclass, field
-
 import numpy as np
 
 from drivers.errors import BadValue
+from drivers.fault_spec import TICK_TRIGGER_KEYS, FaultSpec
 
 NODE_FAULTS = {
     "mux-slip": "the multiplexer slips one channel (slot i reads slot i+1) until the bench resynchronises",
     "drop": "a scan frame is lost on the way to the bench",
     "duplicate": "a scan frame is sent twice",
     "delay": "a scan frame is held back and sent after the next one",
-    "ref-drift": "the ADC reference drifts: gain=G at once, or rate=R per second",
+    "ref-drift": "the ADC reference drifts: gain=G at once, or rate=R per second (from tick=T if given)",
     "stop": "the node stops answering (no scans, no heartbeats)",
     "error-frame": "a CAN error frame appears on the bus",
 }
-_TRIGGER_KEYS = {"rate", "tick", "every"}
-
-
-@dataclass(frozen=True)
-class FaultSpec:
-    """A parsed fault: its name and numeric parameters."""
-
-    name: str
-    params: Mapping[str, float] = field(default_factory=dict)
-
-    @classmethod
-    def parse(cls, text: str) -> "FaultSpec":
-        """Parse ``NAME[:KEY=VALUE,...]``; malformed text → BadValue naming the part."""
-        name, _, rest = text.strip().partition(":")
-        if not name:
-            raise BadValue("fault", text, "NAME[:KEY=VALUE,...], e.g. mux-slip:rate=0.01")
-        params: dict[str, float] = {}
-        for item in filter(None, rest.split(",")):
-            key, eq, value = item.partition("=")
-            try:
-                if not eq:
-                    raise ValueError
-                params[key.strip()] = float(value)
-            except ValueError:
-                raise BadValue(f"fault {name!r} parameter", item, "KEY=NUMBER") from None
-        return cls(name, params)
-
-    @property
-    def node_level(self) -> bool:
-        """True for faults the node injects itself."""
-        return self.name in NODE_FAULTS
+_TRIGGER_KEYS = set(TICK_TRIGGER_KEYS)
 
 
 class Trigger:

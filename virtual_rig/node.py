@@ -21,8 +21,9 @@ from drivers import frames
 from drivers.errors import BadValue
 from drivers.frames import ClockMode, FaultFlag, NodeIds, NodeState, Opcode, Status
 from drivers.face import profile_crc
+from drivers.fault_spec import PLACEMENT_KEYS, FaultSpec
 from drivers.profile import CODE_MAX, CODE_MIN, INTERVAL_MAX_S, INTERVAL_MIN_S, MUX_GND, MUX_REF, RigProfile
-from virtual_rig.faults import FaultSpec, Trigger
+from virtual_rig.faults import NODE_FAULTS, Trigger
 from virtual_rig.plant import Plant
 
 HEARTBEAT_PERIOD_S = 0.1
@@ -71,6 +72,7 @@ class RigNode:
         self._slipped = False
         self._gain = 1.0
         self._drift_rate = 0.0
+        self._drift_from: tuple[int, FaultSpec] | None = None  # a ref-drift armed for a later tick
         self._silent = False
         self._held: list[can.Message] = []
         self._pending: dict[int, np.ndarray] = {}
@@ -88,17 +90,25 @@ class RigNode:
         so): arming is one list append or dict store, which the tick loop sees whole.
         """
         spec = _ticked(text)
-        if not spec.node_level:
+        if spec.name not in NODE_FAULTS:
             self.plant.inject_fault(spec.name, dict(spec.params))
             return
         trigger = self._node_trigger(spec)
         if spec.name == "ref-drift":
-            if "gain" in spec.params:
-                self._gain = spec.params["gain"]
-            self._drift_rate = spec.params.get("rate", 0.0)
-            self.injected["ref-drift"] += 1
+            if "tick" in spec.params:
+                self._drift_from = (int(spec.params["tick"]), spec)
+            else:
+                self._start_drift(spec)
             return
         self._triggers[spec.name] = trigger
+
+    def _start_drift(self, spec: FaultSpec) -> None:
+        """The reference steps to ``gain`` and drifts at ``rate`` (gain per s) from this scan on."""
+        if "gain" in spec.params:
+            self._gain = spec.params["gain"]
+        self._drift_rate = spec.params.get("rate", 0.0)
+        self._drift_from = None
+        self.injected["ref-drift"] += 1
 
     def check(self, text: str) -> None:
         """Raise what `inject` would raise for ``text``, arming nothing (a copy of the plant takes a plant fault).
@@ -107,16 +117,19 @@ class RigNode:
             BadValue: malformed text, an unknown fault, parameter or value.
         """
         spec = _ticked(text)
-        if spec.node_level:
+        if spec.name in NODE_FAULTS:
             self._node_trigger(spec)
         else:
             copy.deepcopy(self.plant).inject_fault(spec.name, dict(spec.params))
 
     def _node_trigger(self, spec: FaultSpec) -> Trigger:
         trigger = Trigger(spec, self._fault_rng, _NODE_FAULT_EXTRA[spec.name])
-        gain = spec.params.get("gain") if spec.name == "ref-drift" else None
-        if gain is not None and not 0.5 <= gain <= 1.5:
-            raise BadValue("fault 'ref-drift' gain", gain, "0.5..1.5")
+        if spec.name == "ref-drift":
+            gain = spec.params.get("gain")
+            if gain is not None and not 0.5 <= gain <= 1.5:
+                raise BadValue("fault 'ref-drift' gain", gain, "0.5..1.5")
+            if "every" in spec.params:
+                raise BadValue("fault 'ref-drift' parameter", "every", "gain=, rate= and tick= (a drift starts once)")
         return trigger
 
     def fault_counts(self) -> dict[str, int]:
@@ -234,7 +247,9 @@ class RigNode:
             for name in self._plant_active():
                 if (spoiled := self._corrupted.get(name)) is not None:
                     spoiled.append(self.tick)
-            if self._drift_rate:
+            if self._drift_from is not None and self.tick >= self._drift_from[0]:
+                self._start_drift(self._drift_from[1])
+            elif self._drift_rate:
                 self._gain += self._drift_rate * self.interval_s
             self._send_scan()
         except (ArithmeticError, ValueError) as exc:  # NaN or overflow: round() refuses them
@@ -398,7 +413,7 @@ class RigNode:
 def _ticked(text: str) -> FaultSpec:
     """The parsed fault, refused when it is placed by cycle: only a bench run knows its cycles."""
     spec = FaultSpec.parse(text)
-    placed = [key for key in ("cycle", "row") if key in spec.params]
+    placed = [key for key in PLACEMENT_KEYS if key in spec.params]
     if placed:
         raise BadValue(f"fault {spec.name!r} parameter", placed[0],
                        "tick=N here: cycle= and row= place a fault from `bench run --fault` on the embedded rig")

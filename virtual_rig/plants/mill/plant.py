@@ -28,8 +28,9 @@ from typing import Any
 import numpy as np
 
 from drivers.errors import BadValue, ProfileError
+from drivers.fault_spec import FaultSpec
 from drivers.profile import CODE_MAX, CODE_MIN, RigProfile
-from virtual_rig.faults import FaultSpec, Trigger
+from virtual_rig.faults import Trigger
 
 from .channels import ADC_SIGNALS, ChannelMap
 from .drive import MainDrive, Winder

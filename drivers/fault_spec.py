@@ -1,0 +1,60 @@
+"""Fault specs as written on a command line (SPEC §5.3): ``NAME[:KEY=VALUE,...]``.
+
+The rig fires faults (``virtual_rig.faults``) and the bench places some of them at a row of
+a cycle (``bench.fault_placement``); the syntax lives here, under both, so one parser serves
+them and a spec the bench rewrites reads back the same on the rig.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+
+from drivers.errors import BadValue
+
+# A fault placed by the bench at a row of a cycle rather than at a tick of the rig's clock.
+PLACEMENT_KEYS = ("cycle", "row")
+# When a rig fires a fault: with a probability per tick, once at a tick, or every so many ticks.
+TICK_TRIGGER_KEYS = ("rate", "tick", "every")
+
+
+@dataclass(frozen=True)
+class FaultSpec:
+    """A parsed fault: its name and numeric parameters (``str()`` writes it back)."""
+
+    name: str
+    params: Mapping[str, float] = field(default_factory=dict)
+
+    @classmethod
+    def parse(cls, text: str) -> FaultSpec:
+        """Parse ``NAME[:KEY=VALUE,...]``.
+
+        Raises:
+            BadValue: no name, an item that is not ``KEY=NUMBER``, or a key given twice.
+        """
+        name, _, rest = text.partition(":")
+        name = name.strip()
+        if not name:
+            raise BadValue("fault", text, "NAME[:KEY=VALUE,...], e.g. mux-slip:rate=0.01")
+        params: dict[str, float] = {}
+        for item in filter(None, (item.strip() for item in rest.split(","))):
+            key, eq, value = (part.strip() for part in item.partition("="))
+            try:
+                if not eq or not key:
+                    raise ValueError
+                number = float(value)
+            except ValueError:
+                raise BadValue(f"fault {name!r} parameter", item, "KEY=NUMBER") from None
+            if key in params:
+                raise BadValue(f"fault {name!r} parameter", key, "each key once")
+            params[key] = number
+        return cls(name, params)
+
+    def __str__(self) -> str:
+        items = ",".join(f"{key}={_number(value)}" for key, value in self.params.items())
+        return f"{self.name}:{items}" if items else self.name
+
+
+def _number(value: float) -> str:
+    """``30`` for 30.0, else the shortest text that reads back as the same float."""
+    return str(int(value)) if float(value).is_integer() else repr(float(value))
