@@ -73,6 +73,8 @@ class RunState:
     sticks: int = 0
     """Stuck valves found: runs of consecutive cycles found stuck count once (a closed loop
     can take a cycle or two to settle after a stick, which the test sees too)."""
+    placed_not_armed: dict[CycleFault, str] = field(default_factory=dict)
+    """Faults placed at a row of a cycle that were not armed there, and why."""
 
 
 class Runner:
@@ -123,6 +125,7 @@ class Runner:
                            "the embedded rig (a rig in another process takes tick= from `bench rig serve --fault`)")
         for placed in self.options.cycle_faults:
             session.node.check(placed.at_tick(0))  # a bad spec fails now, not in its cycle
+        self._armed: set[CycleFault] = set()
 
     # --- operator actions (thread-safe) ------------------------------------------------------
     def request_stop(self) -> None:
@@ -212,6 +215,8 @@ class Runner:
         out["faults"] = fault_report(injected, out["link"], found, s.stopped_by, blocks)
         if s.stopped_by is not None:
             out["stopped_by"], out["stopped_at_monotonic_s"] = s.stopped_by, s.stopped_at
+        if self.options.cycle_faults:
+            out["placed_not_armed"] = self._placed_not_armed()
         if node is not None:
             out["injected"] = injected
             out["bad_samples_logged"] = bad_samples(node.corrupted_ticks(), s.good_ticks)
@@ -231,11 +236,7 @@ class Runner:
         # A realtime clock ticked on through the pause since the last cycle: start from now.
         self._last_scan = iface.catch_up() or self._last_scan
         first_tick = iface.tick
-        for placed in self.options.cycle_faults:
-            if placed.cycle == cycle:
-                spec = placed.at_tick(iface.answer_tick(streamed=plan.table is not None) + placed.row)
-                self.session.node.inject(spec)
-                self._event("inject", f"armed {spec} (cycle {cycle}, row {placed.row})", {"spec": spec})
+        self._arm_placed_faults(cycle, plan)
         before, held = self._last_scan, self._held_row
         if plan.table is not None:
             command = self._checked(np.asarray(plan.table), cycle)
@@ -404,6 +405,27 @@ class Runner:
                 raise BadValue("procedure message kind", kind, "'trace' or 'model'")
         return out
 
+    def _arm_placed_faults(self, cycle: int, plan: CyclePlan) -> None:
+        """Arm the faults placed in ``cycle`` at the ticks their rows will be scanned at.
+
+        A row past the cycle's end is not armed (it would fire in a later cycle): it is logged
+        and reported (``placed_not_armed``). Cycle lengths can change from cycle to cycle (a
+        speed-up shortens them), so this is known only now.
+        """
+        rows = len(plan.table) if plan.table is not None else plan.ticks
+        for placed in self.options.cycle_faults:
+            if placed.cycle != cycle:
+                continue
+            if placed.row >= rows:
+                self.state.placed_not_armed[placed] = f"that cycle had {rows} rows"
+                self._event("warning", f"{placed.spec} not armed: row {placed.row} is past the {rows} rows of cycle "
+                                       f"{cycle}", {"spec": placed.spec, "row": placed.row, "rows": rows})
+                continue
+            spec = placed.at_tick(self.session.iface.answer_tick(streamed=plan.table is not None) + placed.row)
+            self.session.node.inject(spec)
+            self._armed.add(placed)
+            self._event("inject", f"armed {spec} (cycle {cycle}, row {placed.row})", {"spec": spec})
+
     def _closed_loop(self, plan: CyclePlan, cycle: int
                      ) -> tuple[np.ndarray, list[Scan | None], list[BenchError], list[int]]:
         """Run a closed-loop cycle: (commands, scans (None where lost), faults, rows whose command was late)."""
@@ -482,6 +504,18 @@ class Runner:
             codes = scan.codes.tolist()
             self.log.sample({"cycle": cycle, "tick": scan.tick, "t": scan.t, "command": command.tolist(),
                              "response": [codes[k] for k in self._feedback], "adc": codes, "ref": scan.raw[0]})
+
+    def _placed_not_armed(self) -> list[str]:
+        """Each placed fault that was not armed, and why (the run's ``placed_not_armed``)."""
+        missed = []
+        for placed in self.options.cycle_faults:
+            if placed in self._armed:
+                continue
+            n = self.state.cycle
+            ended = f"the run ended before it (its cycles were 0..{n - 1})" if n else "the run ended before its first cycle"
+            why = self.state.placed_not_armed.get(placed, ended)
+            missed.append(f"{placed.spec} at cycle {placed.cycle}, row {placed.row}: {why}")
+        return missed
 
     def _event(self, kind: str, message: str, data: dict[str, Any] | None = None) -> None:
         if self.log is not None:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from typing import Any
 
 import numpy as np
@@ -100,6 +101,25 @@ def test_the_placement_is_parsed_apart_from_the_fault_and_bad_placements_are_nam
                         ("spike:cycle=1,row=2,rate=0.1", "rate")):
         with pytest.raises(BadValue, match=named):
             CycleFault.parse(text)
+
+
+def test_a_placed_fault_its_cycle_cannot_take_is_not_armed_and_the_run_says_so(tmp_path, capsys):
+    # A row past its cycle's end would fire in a later cycle; a cycle the run never reaches never
+    # comes. Both are reported (stderr, the result, the log), the last row is still armed.
+    log = tmp_path / "placed.mcap"
+    code = main(["run", "play", "--rig", "demo", "--cycles", "2", "--fault", "drop:cycle=0,row=251",
+                 "--fault", "drop:cycle=9,row=3", "--fault", "duplicate:cycle=1,row=250", "--out", str(log), "--json",
+                 "--quiet"])
+    out, err = capsys.readouterr()
+    result = json.loads(out)
+    assert code == 0 and result["injected"] == {"duplicate": 1}
+    assert result["placed_not_armed"] == ["drop at cycle 0, row 251: that cycle had 251 rows",
+                                          "drop at cycle 9, row 3: the run ended before it (its cycles were 0..1)"]
+    assert err.count("warning: fault not armed") == 2
+    with RunReader(log) as reader:
+        warned = [m for m in reader.messages("/bench/event") if m["kind"] == "warning"]
+        assert len(warned) == 1 and "row 251 is past the 251 rows of cycle 0" in warned[0]["message"]
+        assert reader.result["placed_not_armed"] == result["placed_not_armed"]
 
 
 def test_a_bad_placed_fault_is_refused_before_the_run_starts_and_leaves_no_log(tmp_path, capsys):

@@ -290,6 +290,17 @@ def test_a_fault_placed_at_a_row_of_a_cycle_fires_in_that_cycle_of_each_run(tmp_
     assert app.last_result["verdict"] == "ok"
 
 
+def test_a_fault_placed_in_a_cycle_the_run_never_reached_is_reported_not_armed(tmp_path):
+    async def script(app: BenchConsole, pilot: Pilot) -> None:
+        await play_to_end(app, pilot, "the run to end", cycles="2", out=str(tmp_path / "short.mcap"))
+        await pilot.pause()
+        assert "warning" in app.query_one(EventLog).kinds
+
+    app = drive(script, faults=["drop:cycle=5,row=20"])
+    assert app.last_result["verdict"] == "ok" and app.last_result["injected"] == {}
+    assert app.last_result["placed_not_armed"] == ["drop at cycle 5, row 20: the run ended before it (its cycles were 0..1)"]
+
+
 def test_a_bad_placed_fault_refuses_the_run_and_writes_no_log(tmp_path):
     log = tmp_path / "never.mcap"
 

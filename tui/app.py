@@ -188,6 +188,8 @@ class BenchConsole(App):
             text = (f"{batch.result.get('procedure', 'run')}: {verdict}, {batch.result.get('cycles', 0)} cycles"
                     + (f", log {batch.result['log']}" if "log" in batch.result else ""))
             events.add_event({"kind": "result", "message": text})
+            for missed in batch.result.get("placed_not_armed", ()):
+                events.add_event({"kind": "warning", "message": f"fault not armed: {missed}"})
             self.notify(text, severity="information" if verdict == "ok" else "warning")
 
     def _update_controls(self) -> None:

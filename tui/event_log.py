@@ -9,7 +9,7 @@ from typing import Any
 from rich.text import Text
 from textual.widgets import RichLog
 
-_STYLES = {"fault": "yellow", "estop": "bold red", "error": "red", "stop": "bold", "start": "green",
+_STYLES = {"fault": "yellow", "warning": "yellow", "estop": "bold red", "error": "red", "stop": "bold", "start": "green",
            "connected": "green"}
 
 

@@ -181,6 +181,8 @@ def execute(args: argparse.Namespace, build: Callable[[argparse.Namespace, Any],
             log.close(result=result)
     report = {"procedure": args.procedure, "rig": rig.profile.name, "transport": args.transport,
               "log": str(out), **result}
+    for missed in report.get("placed_not_armed", ()):
+        print(f"warning: fault not armed: {missed}", file=sys.stderr)
     if args.json:
         print(json.dumps(report))
     elif not args.quiet:
