@@ -7,6 +7,7 @@ them and a spec the bench rewrites reads back the same on the rig.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 
@@ -30,7 +31,7 @@ class FaultSpec:
         """Parse ``NAME[:KEY=VALUE,...]``.
 
         Raises:
-            BadValue: no name, an item that is not ``KEY=NUMBER``, or a key given twice.
+            BadValue: no name, an item that is not ``KEY=NUMBER`` (finite), or a key given twice.
         """
         name, _, rest = text.partition(":")
         name = name.strip()
@@ -45,6 +46,8 @@ class FaultSpec:
                 number = float(value)
             except ValueError:
                 raise BadValue(f"fault {name!r} parameter", item, "KEY=NUMBER") from None
+            if not math.isfinite(number):
+                raise BadValue(f"fault {name!r} {key}", value, "a finite number")
             if key in params:
                 raise BadValue(f"fault {name!r} parameter", key, "each key once")
             params[key] = number

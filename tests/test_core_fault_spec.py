@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import pytest
 
+from bench.cli import main
 from bench.fault_placement import CycleFault
 from drivers.errors import BadValue
 from drivers.fault_spec import FaultSpec
@@ -33,3 +34,18 @@ def test_a_placed_spec_keeps_the_fault_s_own_parameters_exactly():
     placed = CycleFault.parse("ref-drift:gain=1.000123456789,cycle=3,row=12")
     armed = FaultSpec.parse(placed.at_tick(912))
     assert armed == FaultSpec("ref-drift", {"gain": 1.000123456789, "tick": 912.0})
+
+
+@pytest.mark.parametrize("rig, text, named", [
+    ("robot", "valve-stick:tick=inf", "tick"), ("robot", "spike:tick=nan", "tick"), ("demo", "drop:tick=inf", "tick"),
+    ("demo", "drop:tick=3.5", "tick"), ("demo", "drop:tick=-1", "tick"), ("demo", "drop:every=0", "every"),
+    ("demo", "stop:every=0.5", "every"), ("mill", "plant-change:kgap=nan", "kgap"), ("mill", "spike:tick=2.5", "tick"),
+])
+def test_a_fault_that_could_never_fire_or_has_no_number_is_refused_before_the_run(rig, text, named, tmp_path, capsys):
+    # Before, infinities and NaNs raised a traceback (or killed the serving node), and a
+    # fractional or negative tick, or a period below one tick, armed a fault that never fired.
+    log = tmp_path / "never.mcap"
+    code = main(["run", "play", "--rig", rig, "--cycles", "1", "--fault", text, "--out", str(log), "--quiet"])
+    err = capsys.readouterr().err
+    assert code == 2 and named in err and "Traceback" not in err
+    assert not log.exists()

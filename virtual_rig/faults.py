@@ -42,6 +42,11 @@ class Trigger:
         rate = spec.params.get("rate")
         if rate is not None and not 0 <= rate <= 1:
             raise BadValue(f"fault {spec.name!r} rate", rate, "a probability per tick in 0..1")
+        # A tick never reached or a period of no ticks would arm a fault that never fires.
+        for key, least in (("tick", 0), ("every", 1)):
+            value = spec.params.get(key)
+            if value is not None and not (float(value).is_integer() and value >= least):
+                raise BadValue(f"fault {spec.name!r} {key}", value, f"a whole number of ticks ≥ {least}")
         self.spec, self._rng = spec, rng
 
     def fires(self, tick: int) -> bool:
