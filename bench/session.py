@@ -20,7 +20,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import drivers
-from drivers.errors import BenchError, LinkTimeout, RigFault
+from drivers.errors import BadValue, BenchError, LinkTimeout, RigFault
 from drivers.face import Identity, profile_crc
 from drivers.interface import CanInterface
 from drivers.profile import RigProfile
@@ -111,6 +111,8 @@ def open_rig(rig: str | RigProfile = "demo", transport: str = EMBEDDED, *, seed:
         timeout_s: how long a silent link is tolerated, s.
     """
     split_url(transport)  # an unknown scheme fails before anything starts
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise BadValue("seed", seed, "a whole number ≥ 0")
     profile = resolve_profile(rig, plant_params)
     url = embedded_url(transport)
     local = EmbeddedNode(url, profile, seed, faults, node) if (embedded or transport == EMBEDDED) else None

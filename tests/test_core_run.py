@@ -92,6 +92,16 @@ def test_bad_input_is_a_clear_error_with_exit_code_2(tmp_path, capsys):
     with pytest.raises(SystemExit) as exc:
         main(["run", "play", "--cycles", "0"])
     assert exc.value.code == 2
+    with pytest.raises(SystemExit) as exc:  # numpy's generators take no negative seed (a traceback before)
+        main(["run", "play", "--seed", "-1"])
+    assert exc.value.code == 2 and "--seed" in capsys.readouterr().err
+    with pytest.raises(BadValue, match="seed"):
+        with open_rig("demo", seed=-1):
+            pass
+    for procedure, option in (("sweep", "--param=rise=1"), ("identify", "--motion=demo"), ("selftune", "--param=x=1")):
+        with pytest.raises(SystemExit) as exc:  # they make their own test signals: a motion would be ignored
+            main(["run", procedure, option])
+        assert exc.value.code == 2 and option.split("=")[0] in capsys.readouterr().err
 
 
 def test_a_command_outside_the_channel_limits_stops_before_anything_is_sent():

@@ -52,6 +52,11 @@ def test_learn_on_the_demo_rig_tunes_logs_each_cycle_and_saves_a_table_play_repl
     with RunReader(tmp_path / "replay.mcap") as reader:
         sent = reader.samples()["command"]
     assert np.array_equal(sent, saved)
+    # A saved table plays as it is: a motion parameter beside it is refused, not silently dropped.
+    code, _, err = run_cli(capsys, "play", "--table", str(table), "--param", "rise=0.5",
+                           "--out", str(tmp_path / "refused.mcap"))
+    assert code == 2 and "--param" in err and "--table" in err
+    assert not (tmp_path / "refused.mcap").exists()
 
 
 def test_the_cli_procedure_offers_its_tuned_table_and_trace_for_the_log(tmp_path):

@@ -9,7 +9,7 @@ import pytest
 
 from bench.cli import build_parser
 from bench.cli.procedures import PROCEDURES, ProcedureSpec
-from bench.cli.run import positive_int
+from bench.cli.run import whole_number
 from tui.app import run_console
 from tui.options import FormError, OptionValidator, option_fields, parse_form
 
@@ -20,7 +20,7 @@ def _future_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--law", choices=["cubic", "quintic"], default="quintic", help="command law")
     p.add_argument("--refine", action="store_true", help="refine afterwards")
     p.add_argument("--segment", action="append", default=None, help="segment to tune (repeatable)")
-    p.add_argument("--orders", type=positive_int, nargs="+", default=[2, 2], help="model orders")
+    p.add_argument("--orders", type=whole_number, nargs="+", default=[2, 2], help="model orders")
 
 
 FUTURE = ProcedureSpec("future", "a procedure with every kind of option", _future_options, lambda args, rig: None)

@@ -249,7 +249,7 @@ class BenchConsole(App):
         link = self.link
         argv = ["--rig", link.rig, "--transport", link.transport, "--seed", str(link.seed), "--node", str(link.node),
                 *[f"--fault={f}" for f in link.faults], *[f"--plant-param={p}" for p in link.plant_params]]
-        if motion.motion_arg:
+        if motion.motion_arg and form.spec.plays_motion:  # identify, selftune and sweep make their own signals
             argv += ["--motion", motion.motion_arg, *[f"--param={p}" for p in motion.param_args]]
         try:
             args = parse_form(form.spec, [*argv, *form.argv()])

@@ -43,7 +43,7 @@ class _RaisingParser(argparse.ArgumentParser):
 def procedure_parser(spec: ProcedureSpec) -> argparse.ArgumentParser:
     """The parser of ``bench run <spec.name>``, raising `FormError` on bad input."""
     parser = _RaisingParser(prog=f"bench run {spec.name}", add_help=False)
-    add_common(parser)
+    add_common(parser, spec.plays_motion)
     spec.add_options(parser)
     return parser
 

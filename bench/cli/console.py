@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+from bench.cli.run import seed
+
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     """Register ``bench console``."""
@@ -15,7 +17,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--transport", default="virtual",
                    help="transport URL: virtual (embedded rig, default), virtual:CH, socketcan:IF, udp_multicast:GROUP")
     p.add_argument("--node", type=int, default=1, help="node id 1..15 (default 1)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the embedded rig's noise and faults (default 0)")
+    p.add_argument("--seed", type=seed, default=0, help="seed of the embedded rig's noise and faults (default 0)")
     p.add_argument("--fault", action="append", default=[], metavar="SPEC",
                    help="arm a fault on the embedded rig, e.g. mux-slip:rate=0.01, or place it at a row of a "
                         "cycle of every run, e.g. drop:cycle=1,row=20 (repeatable)")

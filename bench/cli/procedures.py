@@ -23,12 +23,18 @@ from drivers.errors import BadValue
 
 @dataclass(frozen=True)
 class ProcedureSpec:
-    """One `bench run NAME`."""
+    """One `bench run NAME`.
+
+    Attributes:
+        plays_motion: the procedure plays a motion, so it takes ``--motion`` and ``--param``
+            (the others make their own test signals and refuse them).
+    """
 
     name: str
     help: str
     add_options: Callable[[argparse.ArgumentParser], None]
     build: Callable[[argparse.Namespace, RigSession], Any]
+    plays_motion: bool = True
 
 
 def load_sampled_motion(args: argparse.Namespace, rig: RigSession):
@@ -43,9 +49,9 @@ def load_sampled_motion(args: argparse.Namespace, rig: RigSession):
 
 
 def _play_options(p: argparse.ArgumentParser) -> None:
-    from bench.cli.run import positive_int
+    from bench.cli.run import whole_number
 
-    p.add_argument("--cycles", type=positive_int, default=3, help="valid cycles to run (default 3)")
+    p.add_argument("--cycles", type=whole_number, default=3, help="valid cycles to run (default 3)")
     p.add_argument("--table", type=Path, default=None, metavar="PATH",
                    help="play a table saved by learn/speedup --save-table instead of the motion")
 
@@ -73,6 +79,8 @@ def motion_attachment(source: str | None) -> list[tuple[str, bytes, str]]:
 
 def _build_play(args: argparse.Namespace, rig: RigSession) -> Play:
     if args.table is not None:
+        if args.params:
+            raise BadValue("--param", args.param, "no motion parameters with --table (a saved table plays as it is)")
         return _PlayWithMotion(str(args.table), read_table_file(args.table, len(rig.profile.axes)), args.cycles)
     motion, sampled = load_sampled_motion(args, rig)
     return _PlayWithMotion(getattr(motion, "source", None), sampled.codes, args.cycles)
@@ -109,7 +117,7 @@ def _fraction(text: str) -> float:
 
 
 def _add_learn_settings(p: argparse.ArgumentParser) -> None:
-    from bench.cli.run import positive_int
+    from bench.cli.run import whole_number
 
     d = LearnSettings()
     g = p.add_argument_group("learning (Vernon ch. 6)")
@@ -117,7 +125,7 @@ def _add_learn_settings(p: argparse.ArgumentParser) -> None:
                    help=f"learning gain L per axis, 0 < L ≤ 1 (default {d.gain})")
     g.add_argument("--bounds", type=_numbers, default=None, metavar="B[,B…]",
                    help="error bound per axis, codes (default Vernon's 2,3,4 on a 3-axis rig, else 3 per axis)")
-    g.add_argument("--lead", type=positive_int, default=d.lead,
+    g.add_argument("--lead", type=whole_number, default=d.lead,
                    help=f"phase lead p: sample i learns from the error p samples later (default {d.lead}; 1 = none)")
     g.add_argument("--decay", type=float, default=d.decay,
                    help=f"window exponent at the segment end (default {d.decay:g})")
@@ -125,9 +133,9 @@ def _add_learn_settings(p: argparse.ArgumentParser) -> None:
                    help=f"nodes of the window look-up table (default {d.window_points})")
     g.add_argument("--filter", type=_fraction, default=d.filter_pole, metavar="POLE",
                    help=f"single-pole filter on the change, pole in [0, 1); 0 = off (default {d.filter_pole:g})")
-    g.add_argument("--cycles-per-datum", type=positive_int, default=d.max_cycles_per_datum,
+    g.add_argument("--cycles-per-datum", type=whole_number, default=d.max_cycles_per_datum,
                    help=f"updates at one datum sample before it is skipped (default {d.max_cycles_per_datum})")
-    g.add_argument("--learn-cycles", type=positive_int, default=d.max_cycles,
+    g.add_argument("--learn-cycles", type=whole_number, default=d.max_cycles,
                    help=f"learning cycles before giving up as not converged (default {d.max_cycles})")
     g.add_argument("--divergence", type=float, default=d.divergence,
                    help=f"stop as diverged when a peak error exceeds this × the best so far + the bound (default {d.divergence:g})")
@@ -240,7 +248,7 @@ def _build_learn(args: argparse.Namespace, rig: RigSession) -> Learn:
 
 
 def _speedup_options(p: argparse.ArgumentParser) -> None:
-    from bench.cli.run import positive_int
+    from bench.cli.run import whole_number
 
     d = SpeedupSettings()
     g = p.add_argument_group("speed-up (Vernon ch. 8)")
@@ -254,7 +262,7 @@ def _speedup_options(p: argparse.ArgumentParser) -> None:
     g.add_argument("--law", default=d.law, help=f"the segment's command law, for SP6 (default {d.law})")
     g.add_argument("--min-duration", type=float, default=d.min_duration_s,
                    help=f"never shorten below this, s (default {d.min_duration_s:g})")
-    g.add_argument("--speedup-cycles", type=positive_int, default=d.max_cycles,
+    g.add_argument("--speedup-cycles", type=whole_number, default=d.max_cycles,
                    help=f"speed-up cycles before giving up (default {d.max_cycles})")
     g.add_argument("--velocity-cutoff", type=float, default=d.velocity_cutoff_hz,
                    help=f"corner of the velocity estimate's 2nd-order filter, Hz (default {d.velocity_cutoff_hz:g})")
@@ -368,7 +376,7 @@ def _feedback_index(rig: RigSession) -> list[int]:
 
 
 def _mracs_options(p: argparse.ArgumentParser) -> None:
-    from bench.cli.run import positive_int
+    from bench.cli.run import whole_number
     from bench.control.mracs import MracsSettings
     from bench.procedures.mracs import TUNINGS, MracsRunSettings
 
@@ -397,7 +405,7 @@ def _mracs_options(p: argparse.ArgumentParser) -> None:
                    help=f"tuned-segment law: eq. 7.63 or eqs. 7.48–7.52 sampled (default {r.tuning})")
     g.add_argument("--lead-in", type=float, default=r.lead_in_s,
                    help=f"time at the start position before the motion, s (default {r.lead_in_s:g}: 50 ticks of 15 ms)")
-    g.add_argument("--cycles", type=positive_int, default=r.cycles, help=f"motions to run (default {r.cycles})")
+    g.add_argument("--cycles", type=whole_number, default=r.cycles, help=f"motions to run (default {r.cycles})")
 
 
 def _build_mracs(args: argparse.Namespace, rig: RigSession):
@@ -423,7 +431,7 @@ def _build_mracs(args: argparse.Namespace, rig: RigSession):
 
 PROCEDURES += [
     ProcedureSpec("sweep", "stepped-sine frequency response and factored transfer-function fit (Vernon ch. 5.2)",
-                  _sweep_options, _build_sweep),
+                  _sweep_options, _build_sweep, plays_motion=False),
     ProcedureSpec("mracs", "model-reference adaptive control with model-based tuned commands (Vernon ch. 7)",
                   _mracs_options, _build_mracs),
 ]
@@ -521,7 +529,7 @@ def _add_loop_options(p: argparse.ArgumentParser) -> None:
 
 
 def _identify_options(p: argparse.ArgumentParser) -> None:
-    from bench.cli.run import positive_int
+    from bench.cli.run import whole_number
 
     d = IdentifySettings()
     p.add_argument("--method", choices=["prbs", "sine-sweep"], default="prbs",
@@ -536,9 +544,9 @@ def _identify_options(p: argparse.ArgumentParser) -> None:
                    help="samples per PRBS bit, instead of --clock (clock = sample rate / hold)")
     g.add_argument("--amplitude", type=float, default=d.amplitude,
                    help=f"PRBS level, ± about the offset, units of the channel (default {d.amplitude:g})")
-    g.add_argument("--periods", type=positive_int, default=d.periods,
+    g.add_argument("--periods", type=whole_number, default=d.periods,
                    help=f"whole PRBS periods kept per record (default {d.periods})")
-    g.add_argument("--settle-periods", type=positive_int, default=d.settle_periods,
+    g.add_argument("--settle-periods", type=whole_number, default=d.settle_periods,
                    help=f"leading periods dropped while the response settles (default {d.settle_periods})")
     g.add_argument("--fractional-clock", action="store_true",
                    help="allow a clock that does not divide the sample rate (Groves's noisy-correlation case)")
@@ -561,7 +569,7 @@ def _identify_options(p: argparse.ArgumentParser) -> None:
                    help=f"validation-fit margin of --select validation, percentage points (default {d.fit_margin:g})")
     a.add_argument("--max-hz", type=float, default=d.max_hz,
                    help=f"top of the model/data frequency-response comparison, Hz (default {d.max_hz:g})")
-    a.add_argument("--lags", type=positive_int, default=None, help="impulse-response samples (default 0.2 s worth)")
+    a.add_argument("--lags", type=whole_number, default=None, help="impulse-response samples (default 0.2 s worth)")
     a.add_argument("--min-fit", type=float, default=d.min_fit_pct,
                    help=f"cross-validation fit below which the verdict is poor-fit, %% (default {d.min_fit_pct:g})")
     _add_loop_options(p)
@@ -593,7 +601,7 @@ def _build_identify(args: argparse.Namespace, rig: RigSession) -> Identify:
 
 
 def _selftune_options(p: argparse.ArgumentParser) -> None:
-    from bench.cli.run import positive_int
+    from bench.cli.run import whole_number
 
     d, c = SelftuneSettings(), SelfTunerConfig()
     g = p.add_argument_group("reference and run (SPEC §7.3)")
@@ -628,10 +636,10 @@ def _selftune_options(p: argparse.ArgumentParser) -> None:
                         "-1 = only on convergence)")
     t.add_argument("--converge-tol", type=float, default=c.converge_tol,
                    help="relative change of θ over the window that counts as converged (default none: off)")
-    t.add_argument("--converge-window", type=positive_int, default=c.converge_window,
+    t.add_argument("--converge-window", type=whole_number, default=c.converge_window,
                    help=f"samples of the convergence test (default {c.converge_window})")
     t.add_argument("--no-freeze", action="store_true", help="keep estimating after convergence")
-    t.add_argument("--monitor-window", type=positive_int, default=c.monitor_window,
+    t.add_argument("--monitor-window", type=whole_number, default=c.monitor_window,
                    help=f"samples over which the performance monitor weighs the prediction error after "
                         f"convergence (default {c.monitor_window}, 1 s at 200 Hz)")
     t.add_argument("--restart-share", type=float, default=c.restart_share,
@@ -679,7 +687,7 @@ def _build_selftune(args: argparse.Namespace, rig: RigSession) -> Selftune:
 
 PROCEDURES += [
     ProcedureSpec("identify", "PRBS test and ARX identification of a rig loop (Groves ch. 3)",
-                  _identify_options, _build_identify),
+                  _identify_options, _build_identify, plays_motion=False),
     ProcedureSpec("selftune", "pole-placement self-tuning control of a rig loop (Groves ch. 4)",
-                  _selftune_options, _build_selftune),
+                  _selftune_options, _build_selftune, plays_motion=False),
 ]

@@ -10,6 +10,8 @@ import threading
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from bench.cli.run import seed
+
 if TYPE_CHECKING:
     from virtual_rig.node import RigNode
 
@@ -29,7 +31,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                             "repeatable; each face's gpib: URL is printed on stderr")
     serve.add_argument("--gpib-addr", type=int, default=5, help="primary GPIB address of the rig (default 5)")
     serve.add_argument("--node", type=int, default=1, help="node id 1..15 (default 1)")
-    serve.add_argument("--seed", type=int, default=0, help="noise and fault seed (default 0)")
+    serve.add_argument("--seed", type=seed, default=0, help="noise and fault seed (default 0)")
     serve.add_argument("--fault", action="append", default=[], metavar="SPEC", help="arm a fault (repeatable)")
     serve.add_argument("--fault-record", type=Path, default=None, metavar="PATH",
                        help="at a clean stop (SIGINT/SIGTERM), write as JSON what the node injected and the scan "

@@ -45,19 +45,24 @@ def parse_plant_params(items: list[str]) -> dict[str, Any]:
     return out
 
 
-def positive_int(text: str) -> int:
-    """argparse type: an integer ≥ 1."""
+def whole_number(text: str, least: int = 1) -> int:
+    """argparse type: an integer ≥ ``least`` (1 unless bound otherwise, as `seed` does)."""
     try:
         value = int(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected at least 1, got {value}")
+    if value < least:
+        raise argparse.ArgumentTypeError(f"expected at least {least}, got {value}")
     return value
 
 
-def add_common(p: argparse.ArgumentParser) -> None:
-    """Options every procedure takes."""
+def seed(text: str) -> int:
+    """argparse type of ``--seed``: a whole number ≥ 0 (numpy's generators take no negative seed)."""
+    return whole_number(text, 0)
+
+
+def add_common(p: argparse.ArgumentParser, plays_motion: bool = True) -> None:
+    """Options every procedure takes (``--motion`` and ``--param`` only one that ``plays_motion``)."""
     g = p.add_argument_group("rig and run")
     g.add_argument("--rig", default="demo", help="rig profile name or path to a .toml profile (default: demo)")
     g.add_argument("--transport", default="virtual",
@@ -65,18 +70,19 @@ def add_common(p: argparse.ArgumentParser) -> None:
     g.add_argument("--node", type=int, default=1, help="node id 1..15 (default 1)")
     g.add_argument("--mode", choices=["lockstep", "realtime"], default="lockstep", help="clock mode (default lockstep)")
     g.add_argument("--interval", type=float, default=None, help="sample interval, s (default: the profile's)")
-    g.add_argument("--seed", type=int, default=0, help="seed of the embedded rig's noise and faults (default 0)")
+    g.add_argument("--seed", type=seed, default=0, help="seed of the embedded rig's noise and faults (default 0)")
     g.add_argument("--fault", action="append", default=[], metavar="SPEC",
                    help="arm a fault on the embedded rig, e.g. mux-slip:rate=0.01, or place it at a row of a "
                         "cycle, e.g. valve-stick:cycle=4,row=35,ticks=30 (repeatable)")
-    g.add_argument("--motion", default=None, help="shipped motion name or path to a motion .toml")
-    g.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
-                   help="set a motion parameter, e.g. rise=1.5 (repeatable)")
+    if plays_motion:
+        g.add_argument("--motion", default=None, help="shipped motion name or path to a motion .toml")
+        g.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
+                       help="set a motion parameter, e.g. rise=1.5 (repeatable)")
     g.add_argument("--plant-param", action="append", default=[], metavar="KEY=VALUE",
                    help="override a [plant] key of the embedded rig's profile, e.g. payload_kg=16.2 or "
                         "axis2.mass_kg=40 (repeatable)")
-    g.add_argument("--window", type=positive_int, default=8, help="DAC frames in flight when streaming (default 8)")
-    g.add_argument("--max-cycles", type=positive_int, default=1000, help="hard cap on cycles attempted")
+    g.add_argument("--window", type=whole_number, default=8, help="DAC frames in flight when streaming (default 8)")
+    g.add_argument("--max-cycles", type=whole_number, default=1000, help="hard cap on cycles attempted")
     g.add_argument("--out", type=Path, default=None, help="log file (default runs/<time>-<procedure>-<rig>.mcap)")
     g.add_argument("--json", action="store_true", help="print one JSON result object on stdout at the end")
     g.add_argument("--quiet", action="store_true", help="no progress lines")
@@ -91,7 +97,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     procs = run.add_subparsers(dest="procedure", metavar="PROCEDURE", required=True)
     for spec in PROCEDURES:
         p = procs.add_parser(spec.name, help=spec.help, description=spec.help)
-        add_common(p)
+        add_common(p, spec.plays_motion)
         spec.add_options(p)
         p.set_defaults(func=lambda args, build=spec.build: execute(args, build))
 
@@ -154,7 +160,7 @@ def execute(args: argparse.Namespace, build: Callable[[argparse.Namespace, Any],
     if threading.current_thread() is threading.main_thread():
         # SIGTERM (a service manager, `kill`) stops the run like Ctrl-C: safe codes, log finished.
         signal.signal(signal.SIGTERM, _terminate)
-    params = parse_params(args.param)
+    params = parse_params(getattr(args, "param", []))
     out = args.out or default_log_path(args.procedure, args.rig)
     armed, placed = split_faults(args.fault)
     with open_rig(args.rig, args.transport, seed=args.seed, mode=args.mode, interval_s=args.interval,
