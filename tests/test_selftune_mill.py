@@ -162,7 +162,7 @@ def test_without_a_plant_change_the_jacketing_never_restarts(seed):
 
 @pytest.mark.parametrize("change, match", [
     ({"reference": "triangle"}, "reference waveform"),
-    ({"hz": 3.0}, "half period"),
+    ({"hz": 3.0}, "half period at 200 Hz"),
     ({"duration_s": 0.0}, "duration_s"),
     ({"cycle_s": math.nan}, "cycle_s"),
     ({"offset": 2500.0}, "offset"),
@@ -194,7 +194,7 @@ def test_cli_json_and_model_file(tmp_path, capsys):
 
 @pytest.mark.parametrize("argv, match", [
     (["--zeta", "0"], "zeta"),
-    (["--reference", "square", "--hz", "7"], "half period"),
+    (["--reference", "square", "--hz", "7"], "samples per half period"),
     (["--settle-samples", "-1"], "switch-on rule"),
     (["--restart-share", "1.5"], "restart_share"),
     (["--restart-inflation", "0.5"], "restart_inflation"),

@@ -62,7 +62,14 @@ def reference_waveform(kind: Reference | str, samples: int, fs: float = 200.0, a
             return amplitude * np.sin(2 * np.pi * hz * k / fs)
         half = fs / (2 * hz)
         if abs(half - round(half)) > 1e-9 * half or round(half) < 1:
-            raise BadValue("square-wave half period (samples)", half, "a whole number ≥ 1 at this sample rate")
+            # Suggest the nearest frequency that fits, a whole number of Hz where one does.
+            fits = fs / (2 * np.arange(1, 4 * max(1, round(half)) + 2))
+            whole = fits[np.isclose(fits, np.round(fits))]
+            pool = whole if whole.size else fits
+            nearest = pool[np.argmin(np.abs(pool - hz))]
+            raise BadValue("square-wave frequency (Hz)", hz,
+                           f"a whole number of samples per half period at {fs:g} Hz sampling (this is "
+                           f"{half:g}), e.g. {nearest:g} Hz")
         return amplitude * np.where((k // round(half)) % 2 == 0, 1.0, -1.0)
     if kind is Reference.PRBS:
         test = PrbsTest(register=9, clock_hz=fs / 2, sample_hz=fs, amplitude=amplitude,

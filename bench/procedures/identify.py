@@ -220,10 +220,14 @@ class Identify:
             codes = np.rint(dac.cal.to_code(s.offset + s.amplitude * levels[start : start + total])).astype(np.int64)
             low, high = int(codes.min()), int(codes.max())
             if low < dac.min_code or high > dac.max_code:
+                # In the channel's units, as --offset and --amplitude are given (rad on a robot
+                # axis, µm on the mill): the codes alone do not tell the operator what to change.
+                ends = sorted(float(dac.cal.to_value(c)) for c in (dac.min_code, dac.max_code))
                 raise BadValue(f"PRBS offset ± amplitude on {dac.name}",
-                               (s.offset - s.amplitude, s.offset + s.amplitude),
-                               f"within the channel's limits, codes {dac.min_code}..{dac.max_code} "
-                               f"(this test needs {low}..{high})")
+                               f"{s.offset:g} ± {s.amplitude:g} {dac.unit}",
+                               f"within the channel's limits, {ends[0]:.4g}..{ends[1]:.4g} {dac.unit} "
+                               f"(codes {dac.min_code}..{dac.max_code}; this test needs {low}..{high}): "
+                               f"set --offset and --amplitude in {dac.unit}")
             table = np.tile(np.asarray(hold_codes, dtype=np.int64), (total, 1))
             table[:, axis] = codes
             self._tables.append(table)
