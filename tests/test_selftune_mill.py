@@ -166,6 +166,7 @@ def test_without_a_plant_change_the_jacketing_never_restarts(seed):
     ({"duration_s": 0.0}, "duration_s"),
     ({"cycle_s": math.nan}, "cycle_s"),
     ({"offset": 2500.0}, "offset"),
+    ({"amplitude": 20000.0}, "reference offset ± amplitude on"),
     ({"tuner": SelfTunerConfig(fs=100.0)}, "fs"),
     ({"u_range": 0.0}, "u_range"),
 ])

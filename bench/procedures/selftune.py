@@ -132,6 +132,11 @@ class Selftune:
         if not lo < 0 < hi:
             raise BadValue(f"offset on {dac.name}", s.offset,
                            f"inside the channel's range {lo + s.offset:g}..{hi + s.offset:g} {dac.unit}")
+        if self.r.min() < lo or self.r.max() > hi:
+            # A reference beyond the channel is clipped every tick and the run "tracks" nothing.
+            raise BadValue(f"reference offset ± amplitude on {dac.name}", f"{s.offset:g} ± {s.amplitude:g} {dac.unit}",
+                           f"within the channel's range {lo + s.offset:.4g}..{hi + s.offset:.4g} {dac.unit}: "
+                           f"set --offset and --amplitude in {dac.unit}")
         u_min, u_max = max(s.tuner.u_min, lo), min(s.tuner.u_max, hi)
         if s.u_range is not None:
             # On the mill ±10 amplitudes is ±100 µm for the ±10 µm wave, the error at which the
