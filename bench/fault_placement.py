@@ -16,7 +16,7 @@ from collections.abc import Iterable
 from dataclasses import dataclass
 
 from drivers.errors import BadValue
-from drivers.fault_spec import PLACEMENT_KEYS, TICK_TRIGGER_KEYS, FaultSpec
+from drivers.fault_spec import PLACEMENT_KEYS, FaultSpec, trigger_keys
 
 
 @dataclass(frozen=True)
@@ -42,7 +42,8 @@ class CycleFault:
 
         Raises:
             BadValue: a malformed spec, only one of ``cycle`` and ``row``, either not a whole
-                number ≥ 0, or a tick trigger (``tick``, ``rate``, ``every``) beside them.
+                number ≥ 0, or a tick trigger (``tick``, ``every``, ``rate`` but a
+                ``ref-drift``'s) beside them.
         """
         fault = FaultSpec.parse(text)
         params = dict(fault.params)
@@ -53,7 +54,7 @@ class CycleFault:
             if value is None or not math.isfinite(value) or not value.is_integer() or value < 0:
                 raise BadValue(f"fault {fault.name!r} {key}", value,
                                "a whole number ≥ 0 (cycle= and row= go together)")
-        clash = [key for key in params if key in TICK_TRIGGER_KEYS]
+        clash = [key for key in params if key in trigger_keys(fault.name)]
         if clash:
             raise BadValue(f"fault {fault.name!r} parameter", clash[0], "cycle= and row= place the fault; no tick trigger")
         return cls(int(place["cycle"]), int(place["row"]), str(FaultSpec(fault.name, params)))

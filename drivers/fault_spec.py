@@ -19,6 +19,15 @@ PLACEMENT_KEYS = ("cycle", "row")
 TICK_TRIGGER_KEYS = ("rate", "tick", "every")
 
 
+def trigger_keys(name: str) -> tuple[str, ...]:
+    """The keys of `TICK_TRIGGER_KEYS` that say when fault ``name`` fires.
+
+    A ``ref-drift`` starts once, when armed or at ``tick=``: its ``rate`` is how fast the
+    reference drifts (gain per second), not a probability.
+    """
+    return ("tick", "every") if name == "ref-drift" else TICK_TRIGGER_KEYS
+
+
 @dataclass(frozen=True)
 class FaultSpec:
     """A parsed fault: its name and numeric parameters (``str()`` writes it back)."""

@@ -36,10 +36,20 @@ def test_a_placed_spec_keeps_the_fault_s_own_parameters_exactly():
     assert armed == FaultSpec("ref-drift", {"gain": 1.000123456789, "tick": 912.0})
 
 
+def test_a_reference_drift_placed_by_row_keeps_its_rate_which_is_no_trigger():
+    # ref-drift's rate= is its drift, gain per second; on any other fault it fires at random,
+    # which beside a placement would fire the fault twice over.
+    placed = CycleFault.parse("ref-drift:rate=-0.002,cycle=1,row=10")
+    assert FaultSpec.parse(placed.at_tick(261)) == FaultSpec("ref-drift", {"rate": -0.002, "tick": 261.0})
+    with pytest.raises(BadValue, match="'rate'.*no tick trigger"):
+        CycleFault.parse("drop:rate=0.1,cycle=1,row=10")
+
+
 @pytest.mark.parametrize("rig, text, named", [
     ("robot", "valve-stick:tick=inf", "tick"), ("robot", "spike:tick=nan", "tick"), ("demo", "drop:tick=inf", "tick"),
     ("demo", "drop:tick=3.5", "tick"), ("demo", "drop:tick=-1", "tick"), ("demo", "drop:every=0", "every"),
     ("demo", "stop:every=0.5", "every"), ("mill", "plant-change:kgap=nan", "kgap"), ("mill", "spike:tick=2.5", "tick"),
+    ("demo", "ref-drift:rate=0.5", "ref-drift' rate"), ("demo", "ref-drift:rate=-0.02,cycle=1,row=3", "ref-drift' rate"),
 ])
 def test_a_fault_that_could_never_fire_or_has_no_number_is_refused_before_the_run(rig, text, named, tmp_path, capsys):
     # Before, infinities and NaNs raised a traceback (or killed the serving node), and a

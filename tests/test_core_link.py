@@ -173,6 +173,11 @@ def test_ref_drift_placed_at_a_tick_starts_at_that_scan():
     with pytest.raises(BadValue, match="every"):
         with open_rig("demo", faults=["ref-drift:gain=1.005,every=40"]):
             pass
+    with open_rig("demo", seed=5, faults=["ref-drift:rate=0.01,tick=40"]) as rig:
+        # 1 % a second at 10 ms: the reference gains 1e-4 a scan after tick 40's.
+        refs = [rig.iface.exchange([3000, 1500]).ref for _ in range(80)]
+        ticks = np.arange(1, 81)
+        assert refs == [round(rig.profile.ref_code * (1 + 1e-4 * max(0, t - 40))) for t in ticks]
 
 
 def test_node_stop_is_a_clear_fault_not_a_hang():

@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from drivers.errors import BadValue
-from drivers.fault_spec import TICK_TRIGGER_KEYS, FaultSpec
+from drivers.fault_spec import FaultSpec, trigger_keys
 
 NODE_FAULTS = {
     "mux-slip": "the multiplexer slips one channel (slot i reads slot i+1) until the bench resynchronises",
@@ -22,7 +22,6 @@ NODE_FAULTS = {
     "stop": "the node stops answering (no scans, no heartbeats)",
     "error-frame": "a CAN error frame appears on the bus",
 }
-_TRIGGER_KEYS = set(TICK_TRIGGER_KEYS)
 
 
 class Trigger:
@@ -35,12 +34,14 @@ class Trigger:
     """
 
     def __init__(self, spec: FaultSpec, rng: np.random.Generator, extra: set[str] = frozenset()) -> None:
-        unknown = set(spec.params) - _TRIGGER_KEYS - set(extra)
+        triggers = set(trigger_keys(spec.name))
+        unknown = set(spec.params) - triggers - set(extra)
         if unknown:
             raise BadValue(f"fault {spec.name!r} parameter", sorted(unknown)[0],
-                           f"one of {sorted(_TRIGGER_KEYS | set(extra))}")
+                           f"one of {sorted(triggers | set(extra))}")
+        self._random = "rate" in triggers
         rate = spec.params.get("rate")
-        if rate is not None and not 0 <= rate <= 1:
+        if self._random and rate is not None and not 0 <= rate <= 1:
             raise BadValue(f"fault {spec.name!r} rate", rate, "a probability per tick in 0..1")
         # A tick never reached or a period of no ticks would arm a fault that never fires.
         for key, least in (("tick", 0), ("every", 1)):
@@ -56,4 +57,4 @@ class Trigger:
             return True
         if "every" in p and p["every"] >= 1 and tick > 0 and tick % int(p["every"]) == 0:
             return True
-        return "rate" in p and self._rng.random() < p["rate"]
+        return self._random and "rate" in p and self._rng.random() < p["rate"]

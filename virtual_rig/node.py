@@ -31,7 +31,11 @@ SPOILING_FAULTS = ("mux-slip", "drop", "delay", "spike", "valve-stick")
 """Faults that spoil the scans of the ticks they hit, which no procedure may learn from
 (`RigNode.corrupted_ticks`): the reading faults leave codes wrong, incomplete or late; under
 a stuck valve the codes read true, but of a loop that could not obey its command."""
-_NODE_FAULT_EXTRA = {"ref-drift": {"gain"}, "delay": set(), "drop": set(), "duplicate": set(), "mux-slip": set(),
+# Bound of a ref-drift's rate, gain per second. Vernon's drift called for re-calibration
+# between runs; on the demo rig 0.003 a second already leaves the bench's REF tolerance
+# after 3.4 s (342 scans corrected, then every scan refused as a MUX slip).
+MAX_DRIFT_PER_S = 0.01
+_NODE_FAULT_EXTRA = {"ref-drift": {"gain", "rate"}, "delay": set(), "drop": set(), "duplicate": set(), "mux-slip": set(),
                      "stop": set(), "error-frame": set()}
 
 
@@ -128,6 +132,9 @@ class RigNode:
             gain = spec.params.get("gain")
             if gain is not None and not 0.5 <= gain <= 1.5:
                 raise BadValue("fault 'ref-drift' gain", gain, "0.5..1.5")
+            rate = spec.params.get("rate")
+            if rate is not None and not abs(rate) <= MAX_DRIFT_PER_S:
+                raise BadValue("fault 'ref-drift' rate", rate, f"a drift of gain per second within ±{MAX_DRIFT_PER_S:g}")
             if "every" in spec.params:
                 raise BadValue("fault 'ref-drift' parameter", "every", "gain=, rate= and tick= (a drift starts once)")
         return trigger
