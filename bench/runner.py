@@ -65,6 +65,8 @@ class RunState:
     last_summary: dict[str, Any] = field(default_factory=dict)
     stopped_by: str | None = None
     """The error that ended the run (e.g. ``RigFault``), or None."""
+    reason: str | None = None
+    """Why the run ended with ``fault`` or ``estop``, in words (the event logged), or None."""
     stopped_at: float | None = None
     """``time.monotonic()`` when that error reached the runner, s (system-wide on Linux, so a
     test can compare it with the moment it killed a rig process)."""
@@ -177,23 +179,27 @@ class Runner:
                 if self._estop.is_set():
                     break
                 if state.repeats > self.options.max_repeats:
-                    state.verdict = "fault"
-                    self._event("fault", f"{state.repeats} spoiled cycles in a row: giving up")
+                    last = state.last_summary.get("faults")
+                    self._end("fault", f"{state.repeats} spoiled cycles in a row: giving up"
+                              + (f" (the last: {last[0]})" if last else ""))
                     break
         except BenchError as exc:
             state.stopped_at, state.stopped_by = time.monotonic(), type(exc).__name__
-            state.verdict = "fault"
-            self._event("fault", f"{type(exc).__name__}: {exc}")
+            self._end("fault", f"{type(exc).__name__}: {exc}")
             safe_stop(self.session.iface)
         if self._estop.is_set():
-            state.verdict = "estop"
             safe_stop(self.session.iface)
-            self._event("estop", "emergency stop: DACs at safe codes, clock stopped")
+            self._end("estop", "emergency stop: DACs at safe codes, clock stopped")
         elif state.verdict == "running":
             state.verdict = self.procedure.result()["verdict"] if self.procedure.done else "stopped"
         if state.verdict == "stopped":
             self._event("stop", "stopped by the operator at a cycle boundary")
         return self.result()
+
+    def _end(self, verdict: str, reason: str) -> None:
+        """End the run with ``verdict`` for ``reason``: the result and the log say it alike."""
+        self.state.verdict, self.state.reason = verdict, reason
+        self._event(verdict, reason)
 
     def result(self) -> dict[str, Any]:
         """The run's result so far: verdict, counts, procedure fields, link counters and faults.
@@ -203,6 +209,7 @@ class Runner:
         taken. ``bad_samples_logged`` counts scans a reading fault spoiled that still reached
         the procedure as good data — known only for the embedded rig, which says which ticks
         it spoiled; for a rig in another process it is None and ``bad_samples_basis`` says why.
+        ``reason`` says in words why a run ended with ``fault`` or ``estop``.
         """
         s = self.state
         iface, node = self.session.iface, self.session.node
@@ -213,6 +220,8 @@ class Runner:
         blocks = -(-len(iface.channels) // SLOTS_PER_BLOCK)
         found = {**s.faults, "valve-stick": s.sticks} if s.sticks else s.faults
         out["faults"] = fault_report(injected, out["link"], found, s.stopped_by, blocks)
+        if s.reason is not None:
+            out["reason"] = s.reason
         if s.stopped_by is not None:
             out["stopped_by"], out["stopped_at_monotonic_s"] = s.stopped_by, s.stopped_at
         if self.options.cycle_faults:

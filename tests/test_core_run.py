@@ -104,6 +104,23 @@ def test_bad_input_is_a_clear_error_with_exit_code_2(tmp_path, capsys):
         assert exc.value.code == 2 and option.split("=")[0] in capsys.readouterr().err
 
 
+def test_a_rig_that_never_answers_is_exit_code_3_not_bad_input(tmp_path, capsys):
+    # Nothing serves this channel: the input is fine, the rig is not (a script may retry).
+    log = tmp_path / "x.mcap"
+    code, _, err = run_cli(capsys, "--transport", "virtual:nobody-serves-this", "--out", str(log), "--quiet")
+    assert code == 3 and "rig error" in err and "node 1 lost" in err
+    assert not log.exists()
+
+
+def test_a_run_that_fails_says_why_on_stderr_and_in_its_result(tmp_path, capsys):
+    code, out, err = run_cli(capsys, "--fault", "stop:tick=300", "--out", str(tmp_path / "x.mcap"), "--quiet", "--json")
+    result = json.loads(out)
+    assert code == 1 and result["verdict"] == "fault"
+    assert result["reason"].startswith("RigFault: node 1 lost") and f"fault: {result['reason']}" in err
+    code, out, err = run_cli(capsys, "--fault", "mux-slip:rate=0.5", "--out", str(tmp_path / "y.mcap"), "--quiet")
+    assert code == 1 and "spoiled cycles in a row: giving up (the last: multiplexer slip at tick" in err
+
+
 def test_a_command_outside_the_channel_limits_stops_before_anything_is_sent():
     with open_rig("demo") as rig:
         scans_before = rig.iface.counters.scans

@@ -3,8 +3,9 @@
 Each command group lives in its own module with ``add_parser(subparsers)``, imported only
 when the command line names it, and heavy imports happen inside the handlers, so
 ``bench --help`` and ``bench logs …`` start quickly. Exit codes: 0 success, 1 the
-run completed but failed its verdict (or a check found problems), 2 bad input or a bench
-error, 130 interrupted.
+run completed but failed its verdict (or a check found problems), 2 bad input, 3 the rig
+or its link failed before a run could start (no node answers, its first scan never came),
+130 interrupted.
 """
 
 from __future__ import annotations
@@ -13,7 +14,7 @@ import argparse
 import importlib
 import sys
 
-from drivers.errors import BenchError
+from drivers.errors import BadValue, BenchError
 
 # Command groups: name → (module, one-line help). Only the group a command line names is
 # imported (``bench logs …`` should not pay for scipy); the others appear as one-line stubs.
@@ -68,9 +69,12 @@ def main(argv: list[str] | None = None) -> int:
         return run_console(args)
     try:
         return int(args.func(args) or 0)
-    except BenchError as exc:
+    except BadValue as exc:
         print(f"bench: error: {exc}", file=sys.stderr)
         return 2
+    except BenchError as exc:  # the input was fine: a script may retry, or check the rig
+        print(f"bench: rig error: {exc}", file=sys.stderr)
+        return 3
     except KeyboardInterrupt:
         print("bench: interrupted", file=sys.stderr)
         return 130

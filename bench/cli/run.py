@@ -193,6 +193,8 @@ def execute(args: argparse.Namespace, build: Callable[[argparse.Namespace, Any],
         print(json.dumps(report))
     elif not args.quiet:
         print(f"{report['verdict']}: {report['cycles']} cycles, {report['ticks']} ticks, log {out}", file=sys.stderr)
+    if "reason" in report:  # a run that failed says why, however quiet
+        print(f"{report['verdict']}: {report['reason']}", file=sys.stderr)
     if interrupted:
         return 130
     return 0 if report["verdict"] == "ok" else 1
