@@ -181,7 +181,7 @@ class Runner:
                 if state.repeats > self.options.max_repeats:
                     last = state.last_summary.get("faults")
                     self._end("fault", f"{state.repeats} spoiled cycles in a row: giving up"
-                              + (f" (the last: {last[0]})" if last else ""))
+                              + (f"; the last: {last[0]}" if last else ""))
                     break
         except BenchError as exc:
             state.stopped_at, state.stopped_by = time.monotonic(), type(exc).__name__

@@ -57,9 +57,12 @@ class MuxSlip(BenchError):
 
     def __init__(self, tick: int, ref_expected: int, ref_read: int, tolerance: int) -> None:
         self.tick, self.ref_expected, self.ref_read, self.tolerance = tick, ref_expected, ref_read, tolerance
+        # A slipped MUX puts another input in slot 0; a reading just off REF is more likely
+        # the reference itself drifting past the ratiometric correction (Vernon 6.4.2(i)).
+        near = 0 < abs(ref_read - ref_expected) <= 0.1 * ref_expected
         super().__init__(
-            f"multiplexer slip at tick {tick}: slot 0 read {ref_read}, "
-            f"expected REF {ref_expected} ± {tolerance}"
+            f"multiplexer slip at tick {tick}: slot 0 read {ref_read}, expected REF {ref_expected} ± {tolerance}"
+            + (f" ({ref_read / ref_expected - 1:+.1%}: or the ADC reference has drifted)" if near else "")
         )
 
 

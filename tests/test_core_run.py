@@ -118,7 +118,10 @@ def test_a_run_that_fails_says_why_on_stderr_and_in_its_result(tmp_path, capsys)
     assert code == 1 and result["verdict"] == "fault"
     assert result["reason"].startswith("RigFault: node 1 lost") and f"fault: {result['reason']}" in err
     code, out, err = run_cli(capsys, "--fault", "mux-slip:rate=0.5", "--out", str(tmp_path / "y.mcap"), "--quiet")
-    assert code == 1 and "spoiled cycles in a row: giving up (the last: multiplexer slip at tick" in err
+    assert code == 1 and "spoiled cycles in a row: giving up; the last: multiplexer slip at tick" in err
+    assert "reference has drifted" not in err  # a slipped slot reads another input, far from REF
+    code, _, err = run_cli(capsys, "--fault", "ref-drift:rate=0.01", "--out", str(tmp_path / "z.mcap"), "--quiet")
+    assert code == 1 and "expected REF 3900 ± 40 (+5.0%: or the ADC reference has drifted)" in err
 
 
 def test_a_command_outside_the_channel_limits_stops_before_anything_is_sent():
