@@ -62,7 +62,7 @@ def seed(text: str) -> int:
 
 
 def add_common(p: argparse.ArgumentParser, plays_motion: bool = True) -> None:
-    """Options every procedure takes (``--motion`` and ``--param`` only one that ``plays_motion``)."""
+    """Options every procedure takes (``--motion`` and ``--param`` only on one that ``plays_motion``)."""
     g = p.add_argument_group("rig and run")
     g.add_argument("--rig", default="demo", help="rig profile name or path to a .toml profile (default: demo)")
     g.add_argument("--transport", default="virtual",
