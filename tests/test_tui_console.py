@@ -270,6 +270,26 @@ def test_learn_from_its_tab_shows_cycle_rows_and_a_falling_error(tmp_path):
     assert metadata["run"]["procedure"] == "learn" and metadata["result"]["verdict"] == "ok"
 
 
+def test_selftune_starts_from_its_tab_on_the_mill_and_logs_its_model(tmp_path):
+    # Its form holds --u-min -inf, which once read as an option: the tab could not start a run.
+    log = tmp_path / "selftune.mcap"
+
+    async def script(app: BenchConsole, pilot: Pilot) -> None:
+        await pilot.click("#procedures Tab#--content-tab-tab-selftune")
+        await until(pilot, lambda: bool(app.query("#opt-selftune-out")), "the selftune form's fields")
+        app.query_one("#opt-selftune-out", Input).value = str(log)
+        app.query_one("#opt-selftune-duration", Input).value = "2"
+        await pilot.pause()
+        await pilot.press("f5")
+        await until(pilot, lambda: app.last_result is not None, "self-tuning to end")
+
+    app = drive(script, rig="mill")
+    assert app.last_result["verdict"] == "ok", app.last_result
+    _, metadata, summary = read_log(log)
+    assert metadata["run"]["procedure"] == "selftune" and metadata["result"]["verdict"] == "ok"
+    assert "model.json" in [a.name for a in summary.attachment_indexes]
+
+
 def test_a_fault_placed_at_a_row_of_a_cycle_fires_in_that_cycle_of_each_run(tmp_path):
     logs = [tmp_path / "first.mcap", tmp_path / "second.mcap"]
 

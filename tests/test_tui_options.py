@@ -80,6 +80,17 @@ def test_form_values_parse_back_through_the_procedure_parser():
     assert args.interval is None and args.out == Path("x.mcap") and args.rig == "demo"
 
 
+@pytest.mark.parametrize("spec", PROCEDURES, ids=lambda spec: spec.name)
+def test_every_form_at_its_defaults_parses_back_to_the_procedure_defaults(spec):
+    # The console starts a run from these tokens: selftune's --u-min -inf once read as an
+    # option, and its tab could not start at all.
+    fields = option_fields(spec)
+    args = parse_form(spec, [token for f in fields
+                             for token in f.argv(f.action.default if f.kind != "text" else f.default_text)])
+    for field in fields:
+        assert getattr(args, field.dest) == field.action.default, field.flag
+
+
 def test_a_bad_form_raises_instead_of_exiting():
     with pytest.raises(FormError, match="--gain"):
         parse_form(FUTURE, ["--gain", "fast"])

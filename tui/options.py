@@ -117,9 +117,10 @@ class OptionField:
         text = str(value).strip()
         if not text:
             return []
+        # FLAG=VALUE: a value such as -inf (selftune's --u-min) would otherwise read as an option.
         if isinstance(self.action, argparse._AppendAction):
-            return [token for item in text.split() for token in (self.flag, item)]
-        return [self.flag, *text.split()] if self.many else [self.flag, text]
+            return [f"{self.flag}={item}" for item in text.split()]
+        return [self.flag, *text.split()] if self.many else [f"{self.flag}={text}"]
 
     def _convert_one(self, item: str) -> Any:
         if not item:
