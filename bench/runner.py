@@ -31,6 +31,7 @@ from bench.validation import (ValidationOptions, held_commands, reference_disagr
 from drivers.errors import BadValue, BenchError, FrameLost, MuxSlip
 from drivers.frames import SLOTS_PER_BLOCK, ClockMode
 from drivers.scan import Scan
+from logs.schema import PROFILE_SUFFIX
 
 
 @dataclass
@@ -165,6 +166,7 @@ class Runner:
 
     def _run(self) -> dict[str, Any]:
         state = self.state
+        self._attach_profile()
         self._event("start", f"{self.procedure.name} on {self.session.profile.name}")
         try:
             while not self.procedure.done:
@@ -195,6 +197,16 @@ class Runner:
         if state.verdict == "stopped":
             self._event("stop", "stopped by the operator at a cycle boundary")
         return self.result()
+
+    def _attach_profile(self) -> None:
+        """The rig profile file the run used, so its log keeps the calibration it was taken with.
+
+        A real rig's profile is edited as its potentiometers are re-set (Vernon 6.4.2(iii));
+        ``--plant-param`` overrides are in the run's parameters.
+        """
+        profile = self.session.profile
+        if self.log is not None and profile.text is not None:
+            self.log.attach(f"{profile.name}{PROFILE_SUFFIX}", profile.text.encode(), "application/toml")
 
     def _end(self, verdict: str, reason: str) -> None:
         """End the run with ``verdict`` for ``reason``: the result and the log say it alike."""

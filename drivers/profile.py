@@ -37,6 +37,7 @@ Layout::
 from __future__ import annotations
 
 import math
+import dataclasses
 import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -119,16 +120,19 @@ class RigProfile:
     default_motion: str | None = None
     plant_params: Mapping[str, Any] = field(default_factory=dict)
     source: str = "<profile>"
+    text: str | None = field(default=None, repr=False, compare=False)
+    """The TOML the profile was read from (None when built from a mapping): a run log keeps it."""
 
     @classmethod
     def load(cls, path: str | Path) -> "RigProfile":
         """Read and check a profile file."""
         path = Path(path)
         try:
-            data = tomllib.loads(path.read_text())
+            text = path.read_text()
+            data = tomllib.loads(text)
         except (OSError, tomllib.TOMLDecodeError) as exc:
             raise ProfileError(str(path), type(exc).__name__, f"a readable TOML file ({exc})") from exc
-        return cls.from_mapping(data, source=path.name)
+        return dataclasses.replace(cls.from_mapping(data, source=path.name), text=text)
 
     @classmethod
     def from_mapping(cls, data: Mapping[str, Any], source: str = "<profile>") -> "RigProfile":

@@ -8,6 +8,7 @@ the summary, the metadata and the ``/bench/cycle`` messages only, never the samp
 from __future__ import annotations
 
 import csv
+import tomllib
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
@@ -15,8 +16,9 @@ from typing import Any
 import numpy as np
 
 from drivers.errors import BadValue
+from drivers.profile import RigProfile
 from logs.reader import RunReader, columns
-from logs.schema import TOPIC_EVENT, TOPIC_SAMPLE, TOPIC_TRACE
+from logs.schema import PROFILE_SUFFIX, TOPIC_EVENT, TOPIC_SAMPLE, TOPIC_TRACE
 
 SERIES = ("command", "response", "error")
 """The per-axis series of samples and traces."""
@@ -68,6 +70,21 @@ def _cycle(reader: RunReader, number: int) -> dict[str, Any]:
     logged = [s.get("cycle") for s in summaries]
     expected = f"a logged cycle: {logged[0]}..{logged[-1]}" if logged else "a logged cycle (this log has none)"
     raise BadValue("--cycle", number, expected)
+
+
+def axis_names(reader: RunReader, count: int) -> list[str]:
+    """Names of a run's ``count`` axes: its rig profile's DACs, from the profile attached to
+    the log (``NAME.profile.toml``); ``axis 0``, ``axis 1``… for a log without one."""
+    for ref in reader.attachments:
+        if ref.name.endswith(PROFILE_SUFFIX):
+            try:
+                profile = RigProfile.from_mapping(tomllib.loads(bytes(reader.attachment(ref).data).decode()), ref.name)
+            except (BadValue, tomllib.TOMLDecodeError, UnicodeDecodeError):
+                break  # an unreadable profile costs the names only
+            names = [dac.name for dac, _ in profile.axes]
+            if len(names) == count:
+                return names
+    return [f"axis {i}" for i in range(count)]
 
 
 def cycle_series(reader: RunReader, number: int) -> dict[str, np.ndarray]:

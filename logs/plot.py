@@ -20,7 +20,7 @@ from matplotlib.figure import Figure  # noqa: E402
 from matplotlib.ticker import MaxNLocator  # noqa: E402
 
 from drivers.errors import BadValue  # noqa: E402
-from logs.inspect import SERIES, cycle_series  # noqa: E402
+from logs.inspect import SERIES, axis_names, cycle_series  # noqa: E402
 from logs.reader import RunReader  # noqa: E402
 from logs.schema import TOPIC_MODEL  # noqa: E402
 
@@ -78,11 +78,12 @@ def _series(figure: Figure, reader: RunReader, kinds: list[str], cycle: int | No
     axes_count = data[available[0]].shape[0]
     x = data.get("t")
     panels = figure.subplots(axes_count, 1, sharex=True, squeeze=False)[:, 0]
+    names = axis_names(reader, axes_count)
     for axis, panel in enumerate(panels):
         for kind in available:
             values = data[kind][axis]
             panel.plot(x if x is not None and x.size == values.size else np.arange(values.size), values, label=kind)
-        panel.set_ylabel(f"axis {axis}, codes")
+        panel.set_ylabel(f"{names[axis]}, codes")
         panel.grid(True, alpha=0.3)
         panel.legend(loc="upper right")
     panels[-1].set_xlabel("t, s" if x is not None else "tick in cycle")
@@ -105,8 +106,9 @@ def _convergence(figure: Figure, reader: RunReader) -> None:
         raise BadValue("--what convergence", str(reader.path), "a log whose cycles record peak_error or mean_error")
     panel = figure.subplots()
     for key, values in found.items():
+        names = axis_names(reader, values.shape[1])
         for axis in range(values.shape[1]):
-            panel.plot(numbers, values[:, axis], marker="o", label=f"{key} axis {axis}")
+            panel.plot(numbers, values[:, axis], marker="o", label=f"{key} {names[axis]}")
     panel.set_xlabel("cycle")
     panel.xaxis.set_major_locator(MaxNLocator(integer=True))
     panel.set_ylabel("error, codes")
@@ -122,8 +124,9 @@ def _sp(figure: Figure, reader: RunReader) -> None:
         raise BadValue("--what sp", str(reader.path), "a log whose cycles record SP1..SP6")
     panel = figure.subplots()
     for key, values in found.items():
+        names = axis_names(reader, values.shape[1])
         for axis in range(values.shape[1]):
-            label = key if values.shape[1] == 1 else f"{key} axis {axis}"
+            label = key if values.shape[1] == 1 else f"{key} {names[axis]}"
             panel.plot(numbers, values[:, axis], marker="o", label=label)
     panel.set_xlabel("cycle")
     panel.xaxis.set_major_locator(MaxNLocator(integer=True))

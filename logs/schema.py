@@ -22,6 +22,8 @@ TOPIC_TRACE = "/bench/trace"
 TOPIC_MODEL = "/bench/model"
 TOPIC_EVENT = "/bench/event"
 TOPIC_BUS_STATS = "/bus/stats"
+PROFILE_SUFFIX = ".profile.toml"
+"""The attachment ``NAME.profile.toml``: the rig profile file a run used (its channels and calibration)."""
 
 _NUMBER = {"type": "number"}
 _COUNT = {"type": "integer", "minimum": 0}

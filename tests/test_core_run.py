@@ -15,8 +15,10 @@ from bench.cli import main
 from bench.procedures.base import CyclePlan
 from bench.procedures.play import Play
 from bench.runner import Runner
-from bench.session import open_rig
+from bench.session import open_rig, resolve_profile
 from drivers.errors import BadValue
+from logs.inspect import axis_names
+from logs.reader import RunReader
 
 
 def read_log(path):
@@ -227,8 +229,12 @@ def test_learn_logs_a_trace_per_cycle_and_attaches_motion_and_tuned_table(tmp_pa
     traces = [m for t, m in messages if t == "/bench/trace"]
     assert len(traces) == result["cycles"] and {"command", "response", "error"} <= set(traces[0])
     with open(log, "rb") as f:
-        names = [a.name for a in make_reader(f).iter_attachments()]
-    assert names == ["demo.toml", "tuned-table.csv"]
+        attached = {a.name: a.data for a in make_reader(f).iter_attachments()}
+    # The motion, the rig profile the run used (its calibration), the tuned table.
+    assert list(attached) == ["demo.toml", "demo.profile.toml", "tuned-table.csv"]
+    assert attached["demo.profile.toml"].decode() == resolve_profile("demo").text
+    with RunReader(log) as reader:
+        assert axis_names(reader, 2) == ["u0", "u1"] and axis_names(reader, 3) == ["axis 0", "axis 1", "axis 2"]
 
 
 def test_plant_params_reach_the_embedded_rig_and_bad_keys_are_named(tmp_path, capsys):

@@ -56,6 +56,9 @@ class MemoryLog:
     def cycle(self, message: dict[str, Any]) -> None:
         """Not checked here."""
 
+    def attach(self, name: str, data: bytes, media_type: str) -> None:
+        """Not checked here (the rig profile)."""
+
 
 class JunkedPlay(Play):
     """`Play` that has a third party put one batch of junk on the bus before each cycle."""

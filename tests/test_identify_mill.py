@@ -175,8 +175,8 @@ def test_cli_json_model_file_and_attachment(tmp_path, capsys):
     saved = json.loads(model.read_text())
     assert saved["order"] == report["order"] and saved["a"] == report["a"]
     with RunReader(out) as log:
-        assert [a.name for a in log.attachments] == ["model.json"]
-        assert json.loads(log.attachment(log.attachments[0]).data)["b"] == report["b"]
+        assert [a.name for a in log.attachments] == ["mill.profile.toml", "model.json"]
+        assert json.loads(log.attachment(log.attachments[1]).data)["b"] == report["b"]
         assert len(log.messages("/bench/trace")) == 2  # one record per cycle
         (model_message,) = log.messages("/bench/model")
         assert model_message["theta"] == report["a"] + report["b"]

@@ -40,6 +40,9 @@ class Collect:
     def __getattr__(self, kind: str):
         return lambda message: self.topics.setdefault(kind, []).append(message)
 
+    def attach(self, name: str, data: bytes, media_type: str) -> None:
+        self.topics.setdefault("attachments", []).append(name)
+
 
 def build(settings: SelftuneSettings, rig) -> Selftune:
     (dac, feedback), = rig.profile.axes
@@ -189,7 +192,7 @@ def test_cli_json_and_model_file(tmp_path, capsys):
     assert report["restarts"] == [] and [seg["from_s"] for seg in report["segments"]] == [report["switch_on_s"]]
     assert json.loads(model.read_text())["b"] == report["b"]
     with RunReader(out) as log:
-        assert [a.name for a in log.attachments] == ["model.json"]
+        assert [a.name for a in log.attachments] == ["mill.profile.toml", "model.json"]
         assert len(log.messages("/bench/trace")) == 4
 
 
