@@ -359,6 +359,9 @@ class CanInterface(InterfaceBase):
     def _check_alive(self) -> None:
         age = self.heartbeat_age()
         if age > HEARTBEAT_DEAD_S:
+            if self.counters.frames_rx == 0:  # not one frame of it: nothing serves this node here
+                raise RigFault(f"no node {self.ids.node} answers: not one frame in {age:.2f} s "
+                               "(is a rig serving on this transport?)")
             raise RigFault(f"node {self.ids.node} lost: no heartbeat for {age:.2f} s")
         if self.heartbeat and self.heartbeat.state == NodeState.FAULT:
             flags = FaultFlag(self.heartbeat.fault_flags)

@@ -110,7 +110,7 @@ def test_a_rig_that_never_answers_is_exit_code_3_not_bad_input(tmp_path, capsys)
     # Nothing serves this channel: the input is fine, the rig is not (a script may retry).
     log = tmp_path / "x.mcap"
     code, _, err = run_cli(capsys, "--transport", "virtual:nobody-serves-this", "--out", str(log), "--quiet")
-    assert code == 3 and "rig error" in err and "node 1 lost" in err
+    assert code == 3 and "rig error: no node 1 answers" in err
     assert not log.exists()
 
 
