@@ -234,8 +234,9 @@ class BenchConsole(App):
     def action_start_run(self) -> None:
         """Start the procedure in front with its form's values and the loaded motion."""
         form = self.form
-        if form is None:
-            return  # the tab in front is still building its form
+        if form is None:  # the tab in front is still building its form
+            self.notify("the form is still being built: press F5 again", severity="warning")
+            return
         if self.link.busy:
             self.notify("a run is already on", severity="warning")
             return
