@@ -37,10 +37,9 @@ Layout::
 from __future__ import annotations
 
 import math
-import dataclasses
 import tomllib
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -132,7 +131,7 @@ class RigProfile:
             data = tomllib.loads(text)
         except (OSError, tomllib.TOMLDecodeError) as exc:
             raise ProfileError(str(path), type(exc).__name__, f"a readable TOML file ({exc})") from exc
-        return dataclasses.replace(cls.from_mapping(data, source=path.name), text=text)
+        return replace(cls.from_mapping(data, source=path.name), text=text)
 
     @classmethod
     def from_mapping(cls, data: Mapping[str, Any], source: str = "<profile>") -> "RigProfile":
