@@ -92,6 +92,12 @@ class DacChannel:
     max_velocity: float | None = None
     max_acceleration: float | None = None
 
+    @property
+    def value_range(self) -> tuple[float, float]:
+        """The operating limits (``min_code``..``max_code``) in engineering units, low first."""
+        low, high = sorted(float(v) for v in self.cal.to_value([self.min_code, self.max_code]))
+        return low, high
+
 
 @dataclass(frozen=True)
 class AdcChannel:

@@ -222,7 +222,7 @@ class Identify:
             if low < dac.min_code or high > dac.max_code:
                 # In the channel's units, as --offset and --amplitude are given (rad on a robot
                 # axis, µm on the mill): the codes alone do not tell the operator what to change.
-                ends = sorted(float(dac.cal.to_value(c)) for c in (dac.min_code, dac.max_code))
+                ends = dac.value_range
                 raise BadValue(f"PRBS offset ± amplitude on {dac.name}",
                                f"{s.offset:g} ± {s.amplitude:g} {dac.unit}",
                                f"within the channel's limits, {ends[0]:.4g}..{ends[1]:.4g} {dac.unit} "

@@ -128,7 +128,7 @@ class Selftune:
         self.r = reference_waveform(s.reference, self.total_ticks, fs=self.fs, amplitude=s.amplitude, hz=s.hz,
                                     step_at=round(s.step_at_s * self.fs), seed=s.seed)
         # The tuner's limits, narrowed to what the channel can take about the offset.
-        lo, hi = sorted(float(v) - s.offset for v in dac.cal.to_value([dac.min_code, dac.max_code]))
+        lo, hi = (v - s.offset for v in dac.value_range)
         if not lo < 0 < hi:
             raise BadValue(f"offset on {dac.name}", s.offset,
                            f"inside the channel's range {lo + s.offset:g}..{hi + s.offset:g} {dac.unit}")
