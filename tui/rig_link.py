@@ -224,7 +224,7 @@ class RigLink:
     def _run(self, session: RigSession, request: RunRequest) -> None:
         args, spec, iface = request.args, request.spec, session.iface
         try:
-            args.params = parse_params(getattr(args, "param", []))
+            args.params = parse_params(args.param)
             iface.clock.configure(args.interval or self.profile.sample_interval_s, args.mode)
             run_session = dataclasses.replace(session, first_scan=iface.clock.start())
             procedure = spec.build(args, run_session)

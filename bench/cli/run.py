@@ -78,6 +78,8 @@ def add_common(p: argparse.ArgumentParser, plays_motion: bool = True) -> None:
         g.add_argument("--motion", default=None, help="shipped motion name or path to a motion .toml")
         g.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                        help="set a motion parameter, e.g. rise=1.5 (repeatable)")
+    else:
+        p.set_defaults(motion=None, param=[])  # no options, but every run's Namespace has them
     g.add_argument("--plant-param", action="append", default=[], metavar="KEY=VALUE",
                    help="override a [plant] key of the embedded rig's profile, e.g. payload_kg=16.2 or "
                         "axis2.mass_kg=40 (repeatable)")
@@ -160,7 +162,7 @@ def execute(args: argparse.Namespace, build: Callable[[argparse.Namespace, Any],
     if threading.current_thread() is threading.main_thread():
         # SIGTERM (a service manager, `kill`) stops the run like Ctrl-C: safe codes, log finished.
         signal.signal(signal.SIGTERM, _terminate)
-    params = parse_params(getattr(args, "param", []))
+    params = parse_params(args.param)
     out = args.out or default_log_path(args.procedure, args.rig)
     armed, placed = split_faults(args.fault)
     with open_rig(args.rig, args.transport, seed=args.seed, mode=args.mode, interval_s=args.interval,
