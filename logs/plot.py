@@ -105,8 +105,8 @@ def _convergence(figure: Figure, reader: RunReader) -> None:
     if not found:
         raise BadValue("--what convergence", str(reader.path), "a log whose cycles record peak_error or mean_error")
     panel = figure.subplots()
+    names = axis_names(reader, max(values.shape[1] for values in found.values()))  # one parse of the profile
     for key, values in found.items():
-        names = axis_names(reader, values.shape[1])
         for axis in range(values.shape[1]):
             panel.plot(numbers, values[:, axis], marker="o", label=f"{key} {names[axis]}")
     panel.set_xlabel("cycle")
@@ -123,8 +123,8 @@ def _sp(figure: Figure, reader: RunReader) -> None:
     if not found:
         raise BadValue("--what sp", str(reader.path), "a log whose cycles record SP1..SP6")
     panel = figure.subplots()
+    names = axis_names(reader, max(values.shape[1] for values in found.values()))  # one parse of the profile
     for key, values in found.items():
-        names = axis_names(reader, values.shape[1])
         for axis in range(values.shape[1]):
             label = key if values.shape[1] == 1 else f"{key} {names[axis]}"
             panel.plot(numbers, values[:, axis], marker="o", label=label)
