@@ -17,7 +17,7 @@ import time
 from collections.abc import Iterable, Iterator, Mapping
 from contextlib import contextmanager
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import drivers
 from drivers.errors import BadValue, BenchError, LinkTimeout, RigFault
@@ -25,11 +25,12 @@ from drivers.face import Identity, profile_crc
 from drivers.interface import CanInterface
 from drivers.profile import RigProfile
 from drivers.scan import Scan
+from drivers.profiles import load_profile
+from drivers.profiles import shipped as shipped_profiles
 from drivers.transports import split_url
-from virtual_rig.node import RigNode
-from virtual_rig.plants import make_plant
-from virtual_rig.profiles import load_profile
-from virtual_rig.profiles import shipped as shipped_profiles
+
+if TYPE_CHECKING:
+    from virtual_rig.node import RigNode
 
 EMBEDDED = "virtual"
 _channel_ids = itertools.count()
@@ -66,6 +67,11 @@ class EmbeddedNode:
     """A `RigNode` serving in a thread of this process."""
 
     def __init__(self, url: str, profile: RigProfile, seed: int, faults: Iterable[str], node: int) -> None:
+        # Imported here, not at the top: a run on another transport (real hardware) must not
+        # load the simulator (numba, the plants) at all. virtual_rig never imports bench.
+        from virtual_rig.node import RigNode
+        from virtual_rig.plants import make_plant
+
         bus = drivers.open_bus(url)
         try:
             self.node = RigNode(bus, profile, make_plant(profile, seed), node=node, seed=seed, faults=faults)

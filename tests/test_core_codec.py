@@ -11,7 +11,7 @@ from drivers import frames
 from drivers.interface import CanInterface
 from virtual_rig.node import RigNode
 from virtual_rig.plants import make_plant
-from virtual_rig.profiles import load_profile
+from drivers.profiles import load_profile
 
 codes12 = st.integers(0, 4095)
 ticks = st.integers(0, 0xFFFF)

@@ -17,7 +17,7 @@ from drivers.transports.virtual import CopyingVirtualBus
 from virtual_rig import profiles
 from virtual_rig.node import RigNode
 from virtual_rig.plants import make_plant
-from virtual_rig.profiles import load_profile
+from drivers.profiles import load_profile
 
 
 def play(rig, n=60, start=2048):

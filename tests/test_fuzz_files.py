@@ -22,7 +22,7 @@ from bench.motion.loader import MOTIONS_DIR, motion_from_mapping
 from drivers.errors import BadValue, ProfileError
 from drivers.profile import RigProfile
 from virtual_rig.plants import make_plant
-from virtual_rig.profiles import HERE as PROFILES_DIR
+from drivers.profiles import HERE as PROFILES_DIR
 
 FUZZ = settings(max_examples=150, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
 

@@ -17,7 +17,7 @@ from drivers.errors import BadValue, BenchError, FrameLost, LinkTimeout
 from drivers.gpib import GpibInterface
 from drivers.transports.gpib import response_end, split_units
 from virtual_rig.gpib_server import PrologixAdapter
-from virtual_rig.profiles import load_profile
+from drivers.profiles import load_profile
 from virtual_rig.scpi_rig import ScpiRig
 
 # derandomize: the same examples on every run, so CI is repeatable.

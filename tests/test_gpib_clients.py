@@ -15,7 +15,7 @@ pymeasure_adapters = pytest.importorskip("pymeasure.adapters", reason="pymeasure
 from pymeasure.instruments import Instrument  # noqa: E402
 
 from virtual_rig.gpib_server import GpibServer  # noqa: E402
-from virtual_rig.profiles import load_profile  # noqa: E402
+from drivers.profiles import load_profile  # noqa: E402
 from virtual_rig.scpi_rig import ScpiRig  # noqa: E402
 
 DEMO = load_profile("demo")

@@ -15,7 +15,7 @@ from drivers.frames import NodeState
 from drivers.gpib import GpibInterface, gpib_roundtrip_hz
 from drivers.transports.gpib import PrologixPort
 from virtual_rig.gpib_server import GpibServer
-from virtual_rig.profiles import load_profile
+from drivers.profiles import load_profile
 from virtual_rig.scpi_rig import ScpiRig
 
 DEMO = load_profile("demo")

@@ -17,7 +17,7 @@ from drivers.errors import BadValue, FrameLost, LinkTimeout, MuxSlip, RigFault
 from drivers.gpib import GpibInterface
 from drivers.transports.gpib import PrologixPort, escape, parse_url, response_end, split_units
 from virtual_rig.gpib_server import PrologixAdapter
-from virtual_rig.profiles import load_profile
+from drivers.profiles import load_profile
 from virtual_rig.scpi_rig import ScpiRig
 
 DEMO = load_profile("demo")

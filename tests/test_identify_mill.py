@@ -22,7 +22,7 @@ from bench.procedures.identify import Identify, IdentifySettings, clock_from_hol
 from bench.runner import Runner
 from bench.session import open_rig
 from drivers.errors import BadValue
-from virtual_rig.profiles import load_profile
+from drivers.profiles import load_profile
 
 FS = 200.0
 

@@ -15,7 +15,7 @@ import scipy.signal
 
 from drivers.errors import BadValue, ProfileError
 from virtual_rig.plants import make_plant
-from virtual_rig.profiles import load_profile
+from drivers.profiles import load_profile
 
 PROFILE = load_profile("mill")
 MUX = {a.name: a.mux for a in PROFILE.adcs}

@@ -76,7 +76,7 @@ def test_quantisation_of_the_codes_does_not_count_as_acceleration() -> None:
 
 
 def test_the_shipped_demo_motion_is_feasible_on_the_demo_rig() -> None:
-    from virtual_rig.profiles import load_profile
+    from drivers.profiles import load_profile
 
     check_feasible(load_motion("demo").sample(0.01), load_profile("demo"))
 

@@ -25,7 +25,7 @@ from bench.procedures.selftune import Selftune, SelftuneSettings
 from bench.runner import Runner
 from bench.session import open_rig
 from drivers.errors import BadValue
-from virtual_rig.profiles import load_profile
+from drivers.profiles import load_profile
 
 FS = 200.0
 DESIGN = np.roots(np.r_[1.0, desired_poles(200.0, 0.7, FS)])

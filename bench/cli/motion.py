@@ -62,7 +62,7 @@ def _load(args: argparse.Namespace) -> tuple[Any, Any, Any, list[str]]:
     """(motion, profile or None, sampled, notes) from the common arguments."""
     from bench.motion import load_motion, parse_params
     from drivers.errors import BadValue, ProfileError
-    from virtual_rig.profiles import load_profile
+    from drivers.profiles import load_profile
 
     motion = load_motion(args.motion, parse_params(args.param))
     notes, profile = [], None

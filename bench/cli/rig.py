@@ -50,7 +50,7 @@ def _serve(args: argparse.Namespace) -> int:
     import drivers
     from virtual_rig.node import RigNode
     from virtual_rig.plants import make_plant
-    from virtual_rig.profiles import load_profile
+    from drivers.profiles import load_profile
 
     profile = load_profile(args.rig)
     bus = drivers.open_bus(args.transport)
@@ -74,7 +74,7 @@ def _serve_gpib(args: argparse.Namespace) -> int:
     from drivers.errors import BadValue
     from drivers.transports.gpib import ADDRESS_MAX
     from virtual_rig.gpib_server import GpibServer
-    from virtual_rig.profiles import load_profile
+    from drivers.profiles import load_profile
     from virtual_rig.scpi_rig import ScpiRig
 
     for face in args.gpib:

@@ -40,8 +40,8 @@ with atheris.instrument_imports():
     from drivers.transports.gpib import response_end, split_units
     from virtual_rig.gpib_server import PrologixAdapter
     from virtual_rig.plants import make_plant
-    from virtual_rig.profiles import HERE as PROFILES_DIR
-    from virtual_rig.profiles import load_profile
+    from drivers.profiles import HERE as PROFILES_DIR
+    from drivers.profiles import load_profile
     from virtual_rig.scpi_rig import ScpiRig
 
 EXPECTED = (BenchError, tomllib.TOMLDecodeError)

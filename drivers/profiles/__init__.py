@@ -1,4 +1,7 @@
-"""The rig profiles shipped with the simulated rigs, found by name."""
+"""Rig profiles as data: the shipped ones (``drivers/profiles/*.toml``) found by name, any other by path.
+
+The driver reads profiles, so a run on real hardware needs nothing of the simulator.
+"""
 
 from __future__ import annotations
 
