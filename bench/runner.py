@@ -17,15 +17,16 @@ import gc
 import threading
 import time
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
 from bench.fault_placement import CycleFault
-from bench.procedures.base import CycleData, CyclePlan, Procedure
+from bench.procedures.base import CycleData, CyclePlan, HasMessages, HasOutput, Procedure
 from bench.session import RigSession, safe_stop
+from bench.sinks import OutputSink, RunRecord
 from bench.validation import (ValidationOptions, held_commands, reference_disagreement, spike_limits,
                              spike_samples, stick_allowance, stuck_valve_axes, valve_strays)
 from drivers.errors import BadValue, BenchError, FrameLost, MuxSlip
@@ -81,20 +82,26 @@ class RunState:
 
 
 class Runner:
-    """Drive ``procedure`` on an open rig, logging to ``log`` (a `logs.writer.RunLog` or None).
+    """Drive ``procedure`` on an open rig, recording to ``log``.
 
     Args:
         session: the open rig (`bench.session.open_rig`).
         procedure: the procedure to run.
-        log: the run log, or None to run without one.
+        log: where every record goes (a `logs.writer.RunLog`, the console's feed), or None to
+            run without one; it may be set after construction, before `run`, so that a log
+            file is made only once the runner has accepted its inputs.
         options: limits and streaming settings.
         on_cycle: called after every cycle with (state, cycle summary), e.g. for progress lines.
+        outputs: given the procedure's output (`HasOutput`) after every valid cycle that has one.
     """
 
-    def __init__(self, session: RigSession, procedure: Procedure, log: Any = None,
+    def __init__(self, session: RigSession, procedure: Procedure, log: RunRecord | None = None,
                  options: RunOptions | None = None,
-                 on_cycle: Callable[[RunState, dict[str, Any]], None] | None = None) -> None:
-        self.session, self.procedure, self.log = session, procedure, log
+                 on_cycle: Callable[[RunState, dict[str, Any]], None] | None = None,
+                 outputs: Sequence[OutputSink] = ()) -> None:
+        self.session, self.procedure = session, procedure
+        self.log: RunRecord | None = log
+        self.outputs = list(outputs)
         self.options = options or RunOptions()
         self.on_cycle = on_cycle
         self.state = RunState()
@@ -281,7 +288,7 @@ class Runner:
             prior = (held, before.codes[self._feedback]) if before.tick == scans[0].tick - 1 else None
             faults = self._validate(plan, command, adc[:, self._feedback], prior, late_rows)
         for exc in faults:
-            kind = "mux_slip" if isinstance(exc, MuxSlip) else getattr(exc, "kind", type(exc).__name__)
+            kind = "mux-slip" if isinstance(exc, MuxSlip) else getattr(exc, "kind", type(exc).__name__)
             self.state.faults[kind] = self.state.faults.get(kind, 0) + 1
             self._event("fault", str(exc), {"kind": kind, "cycle": cycle})
         summary: dict[str, Any] = {"cycle": cycle, "t": (first_tick + len(scans)) * iface.interval_s,
@@ -300,6 +307,7 @@ class Runner:
                              iface.interval_s)
             summary.update(self.procedure.finish_cycle(data))
             summary.setdefault("verdict", "ok")
+            self._keep_output()
             self.state.valid_cycles += 1
             if iface.mode == ClockMode.REALTIME:
                 summary.update(jitter_us(scans, iface.interval_s))
@@ -308,7 +316,8 @@ class Runner:
         self.state.last_summary = summary
         if self.log is not None:
             for kind, message in self._drain_messages():
-                getattr(self.log, kind)({"cycle": cycle, "t": summary["t"], **message})
+                record = self.log.trace if kind == "trace" else self.log.model
+                record({"cycle": cycle, "t": summary["t"], **message})
             self.log.bus_stats({"t": summary["t"], **iface.counters.as_dict(), "overruns": summary.get("overruns", 0)})
             self.log.cycle(summary)
         if self.on_cycle is not None:
@@ -419,12 +428,20 @@ class Runner:
 
     def _drain_messages(self) -> list[tuple[str, dict[str, Any]]]:
         """The procedure's per-cycle arrays and models (optional ``messages()``), checked by kind."""
-        drain = getattr(self.procedure, "messages", None)
-        out = list(drain()) if drain is not None else []
+        out = list(self.procedure.messages()) if isinstance(self.procedure, HasMessages) else []
         for kind, _ in out:
             if kind not in ("trace", "model"):
                 raise BadValue("procedure message kind", kind, "'trace' or 'model'")
         return out
+
+    def _keep_output(self) -> None:
+        """Hand the procedure's newest output (a tuned table, a model) to the output sinks."""
+        if not self.outputs or not isinstance(self.procedure, HasOutput):
+            return
+        output = self.procedure.output()
+        if output is not None:
+            for sink in self.outputs:
+                sink.keep(output)
 
     def _arm_placed_faults(self, cycle: int, plan: CyclePlan) -> None:
         """Arm the faults placed in ``cycle`` at the ticks their rows will be scanned at.

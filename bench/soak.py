@@ -2,7 +2,7 @@
 
 A long run must not leak: memory stays flat and the time per tick does not creep up as the log
 grows. `soak` runs ``play`` on the embedded rig exactly as ``bench run play`` does (the same
-`open_rig`, `Runner` and `logs.writer.RunLog`), stamps every cycle, and reports the resident
+`bench.start.start_run`), stamps every cycle, and reports the resident
 set size (RSS) across the run and the per-tick time over the first and the last 10 % of cycles.
 It is a measurement, not a test: the figures depend on the machine, and only the log's
 completeness is a pass/fail fact.
@@ -21,7 +21,13 @@ from typing import Any
 
 import numpy as np
 
+from bench.procedures.play import SPEC as PLAY
+from bench.procedures.play import PlayOptions
+from bench.runner import RunState
+from bench.start import RunSettings, default_log_path, open_run_rig, start_run
 from drivers.errors import BadValue
+from logs.reader import RunReader
+from logs.schema import TOPIC_CYCLE, TOPIC_SAMPLE
 
 SOAK_MOTION = "soak"
 """The shipped motion (``bench/motions/soak.toml``, 11 ticks) played on the demo rig when none is named."""
@@ -63,55 +69,36 @@ def soak(cycles: int, rig: str = "demo", motion: str | None = None, out: str | P
     Raises:
         BadValue: ``cycles`` below 10, or a bad rig or motion.
     """
-    # Imported here: bench.cli.run pulls in the CLI, not needed to import this module.
-    from bench.cli.run import default_log_path, versions
-    from bench.motion import load_motion
-    from bench.procedures.play import Play
-    from bench.runner import RunOptions, Runner
-    from bench.session import open_rig
-    from logs.reader import RunReader
-    from logs.schema import TOPIC_CYCLE, TOPIC_SAMPLE
-    from logs.writer import RunLog
-
     if isinstance(cycles, bool) or not isinstance(cycles, int) or cycles < 10:
         raise BadValue("soak cycles", cycles, "a whole number ≥ 10")
     path = Path(out) if out is not None else default_log_path("soak", rig)
     stamps: list[float] = []
     ticks: list[int] = []
     rss_trace: list[int] = []
+    at_end: list[int] = []  # RSS and peak RSS after the last cycle, the log still open
     tenth = max(1, cycles // 10)
 
-    def on_cycle(state: Any, summary: dict[str, Any]) -> None:
+    def on_cycle(state: RunState, summary: dict[str, Any]) -> None:
         stamps.append(time.perf_counter())
         ticks.append(summary["ticks"])
         if len(stamps) == 1 or len(stamps) % tenth == 0:
             rss_trace.append(rss_kib())
+        if state.valid_cycles == cycles:
+            at_end[:] = [rss_kib(), resource.getrusage(resource.RUSAGE_SELF).ru_maxrss]
 
-    with open_rig(rig, seed=seed, mode="lockstep") as session:
-        name = motion or (SOAK_MOTION if session.profile.name == "demo" else session.profile.default_motion)
-        if name is None:
+    # Every cycle is valid on a rig without faults; the cap only guards against a runaway.
+    run = RunSettings(rig=rig, seed=seed, mode="lockstep", motion=motion, max_cycles=2 * cycles, out=path)
+    with open_run_rig(run) as session:
+        if motion is None:
+            run.motion = SOAK_MOTION if session.profile.name == "demo" else session.profile.default_motion
+        if run.motion is None:
             raise BadValue("soak motion", None, f"a motion (rig {session.profile.name!r} names no default)")
-        loaded = load_motion(name)
-        table = loaded.sample(session.iface.interval_s, session.profile).codes
-        proc = Play(table, cycles)
-        run_meta = {"procedure": "play", "rig": session.profile.name, "transport": "virtual",
-                    "parameters": {"soak": True, "cycles": cycles, "motion": name}, "seed": seed,
-                    "versions": versions(), "mode": "lockstep", "interval_s": session.iface.interval_s}
-        log = RunLog(path, run=run_meta)
-        source = Path(loaded.source)
-        if source.is_file():  # the motion as played, as `bench run play` attaches it
-            log.attach(source.name, source.read_bytes(), "application/toml")
-        # Every cycle is valid on a rig without faults; the cap only guards against a runaway.
-        runner = Runner(session, proc, log, RunOptions(max_cycles=2 * cycles), on_cycle=on_cycle)
+        handle = start_run(PLAY, PlayOptions(cycles=cycles), run, session, on_cycle=on_cycle, soak=True)
+        table = handle.procedure.table
         t0 = time.perf_counter()
-        try:
-            runner.run()
-        finally:
-            result = runner.result()
-            rss_end = rss_kib()
-            rss_peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss  # before the log is read back
-            log.close(result=result)
+        result = handle.run()
         wall = time.perf_counter() - t0
+    rss_end, rss_peak = at_end or [rss_kib(), resource.getrusage(resource.RUSAGE_SELF).ru_maxrss]
     with RunReader(path) as reader:
         counts = reader.counts()
     # Per-tick time of cycle i: the time since the previous cycle ended over its ticks.

@@ -48,7 +48,7 @@ def test_sweep_measures_the_known_plant_and_fits_it(axis):
         assert wn / (2 * math.pi) == pytest.approx(5.0, rel=0.01) and zeta == pytest.approx(0.5, rel=0.02)
         assert proc.result()["natural_frequency_hz"]["u1"] == pytest.approx(5.0, rel=0.01)
     assert proc.fits[axis].peak_gain_error_sq < 0.01  # dB²
-    assert proc.attachments()[0][1][:8] == b"\x89PNG\r\n\x1a\n"
+    assert proc.output().data[:8] == b"\x89PNG\r\n\x1a\n"
 
 
 def test_cli_sweep_reports_factors_and_gain_error(tmp_path, capsys):

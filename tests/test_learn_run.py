@@ -59,22 +59,15 @@ def test_learn_on_the_demo_rig_tunes_logs_each_cycle_and_saves_a_table_play_repl
     assert not (tmp_path / "refused.mcap").exists()
 
 
-def test_the_cli_procedure_offers_its_tuned_table_and_trace_for_the_log(tmp_path):
-    import argparse
+def test_the_learn_spec_builds_a_procedure_offering_its_tuned_table_and_trace_for_the_log(tmp_path):
+    from bench.procedures import spec
+    from bench.start import RunSettings
 
-    from bench.cli.procedures import PROCEDURES
-    from bench.cli.run import add_common
-
-    spec = next(p for p in PROCEDURES if p.name == "learn")
-    parser = argparse.ArgumentParser()
-    add_common(parser)
-    spec.add_options(parser)
-    args = parser.parse_args(["--learn-cycles", "3", "--bounds", "0"])
-    args.params = {}
+    learn = spec("learn")
     with open_rig("demo") as rig:
-        proc = spec.build(args, rig)
+        proc = learn.build(learn.make_settings({"learn_cycles": 3, "bounds": [0.0]}), RunSettings(), rig)
         Runner(rig, proc).run()
-    [(name, data, media)] = proc.final_attachments()
+    name, data, media = proc.output()
     assert (name, media) == ("tuned-table.csv", "text/csv")
     assert np.array_equal(parse_table(data.decode()), proc.tuned_table)
     assert [a[0] for a in proc.attachments()] == ["demo.toml"]
@@ -97,7 +90,7 @@ def test_a_mux_slip_repeats_the_cycle_instead_of_learning_from_it(tmp_path, caps
                              "--out", str(tmp_path / "slip.mcap"), "--json")
     assert code == 0, err
     result = json.loads(out)
-    assert result["spoiled"].get("mux_slip", 0) >= 1 and result["faults"]["mux-slip"]["detected"] == 1
+    assert result["spoiled"].get("mux-slip", 0) >= 1 and result["faults"]["mux-slip"]["detected"] == 1
     assert result["cycles_attempted"] == result["cycles"] + 1  # the spoiled cycle ran again
     assert result["updates"] == result["cycles_to_tune"] == result["cycles"] - 1  # learnt from valid ones only
     with RunReader(tmp_path / "slip.mcap") as reader:

@@ -1,58 +1,77 @@
-"""Procedure forms come from the `bench run` parsers: fields, validation as typed, argv round trip."""
+"""Procedure forms come from the procedure specs: fields, validation as typed, values back to settings."""
 
 from __future__ import annotations
 
 import argparse
+from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
 
 from bench.cli import build_parser
-from bench.cli.procedures import PROCEDURES, ProcedureSpec
-from bench.cli.run import whole_number
+from bench.cli.options import add_settings, settings_values
+from bench.procedures import specs
+from bench.procedures.spec import ProcedureSpec, fields_of, number, path, setting, text_value, whole
+from bench.start import RunSettings, run_settings
+from drivers.errors import BadValue
 from tui.app import run_console
-from tui.options import FormError, OptionValidator, option_fields, parse_form
+from tui.options import OptionValidator, option_fields
 
 
-def _future_options(p: argparse.ArgumentParser) -> None:
-    """Options of the kinds a procedure that lands later may declare."""
-    p.add_argument("--gain", type=float, default=0.5, help="learning gain (default %(default)s)")
-    p.add_argument("--law", choices=["cubic", "quintic"], default="quintic", help="command law")
-    p.add_argument("--refine", action="store_true", help="refine afterwards")
-    p.add_argument("--segment", action="append", default=None, help="segment to tune (repeatable)")
-    p.add_argument("--orders", type=whole_number, nargs="+", default=[2, 2], help="model orders")
+@dataclass
+class FutureOptions:
+    """Settings of the kinds a procedure that lands later may declare."""
+
+    gain: float = setting(0.5, "learning gain", min=0, max=1)
+    law: str = setting("quintic", "command law", choices=("cubic", "quintic"))
+    refine: bool = setting(False, "refine afterwards")
+    segment: list[str] | None = setting(None, "segment to tune", parse=text_value, repeat=True)
+    orders: list[int] = setting([2, 2], "model orders", parse=whole, repeat=True, min=1)
+    settle: float | None = setting(None, "settling time", unit="s", parse=number, default_text="one period",
+                                   rig_defaults={"robot": 0.25})
+    table: Path | None = setting(None, "a table", parse=path)
 
 
-FUTURE = ProcedureSpec("future", "a procedure with every kind of option", _future_options, lambda args, rig: None)
+FUTURE = ProcedureSpec("future", "a procedure with every kind of setting", "", FutureOptions,
+                       lambda options, run, rig: None)
 
 
-def by_dest(spec: ProcedureSpec):
-    return {f.dest: f for f in option_fields(spec)}
+def by_dest(spec: ProcedureSpec, rig: str | None = None):
+    return {f.dest: f for f in option_fields(spec, rig)}
 
 
-def test_every_procedure_gets_its_own_options_first_then_the_run_options():
-    for spec in PROCEDURES:
+def test_every_procedure_gets_its_own_settings_first_then_the_run_settings():
+    for spec in specs():
         fields = option_fields(spec)
         dests = [f.dest for f in fields]
         own = [f.own for f in fields]
-        assert own == sorted(own, reverse=True), spec.name  # own options first
+        assert own == sorted(own, reverse=True), spec.name  # own settings first
         assert {"mode", "interval", "window", "max_cycles", "out"} <= set(dests)
         assert not {"rig", "transport", "seed", "motion", "param", "json", "quiet"} & set(dests)
 
 
-def test_field_kinds_defaults_and_help_come_from_the_actions():
+def test_field_kinds_defaults_and_help_come_from_the_settings():
     fields = by_dest(FUTURE)
     assert (fields["gain"].kind, fields["gain"].default_text, fields["gain"].help) == (
-        "text", "0.5", "learning gain (default 0.5)")
+        "text", "0.5", "learning gain (≥ 0; ≤ 1; default 0.5)")
     assert fields["law"].kind == "choice" and fields["refine"].kind == "flag"
     assert fields["segment"].many and fields["orders"].many and fields["orders"].default_text == "2 2"
-    assert by_dest(FUTURE)["mode"].kind == "choice"
+    assert fields["mode"].kind == "choice"
+    assert fields["settle"].help == "settling time, s (default one period; robot: 0.25)"
+
+
+def test_a_per_rig_default_fills_the_form_on_that_rig_only():
+    assert by_dest(FUTURE)["settle"].default_text == ""
+    assert by_dest(FUTURE, "robot")["settle"].default_text == "0.25"
+    assert FUTURE.make_settings({}, rig="robot").settle == 0.25 and FUTURE.make_settings({}, rig="demo").settle is None
 
 
 @pytest.mark.parametrize(("dest", "text", "complaint"), [
     ("gain", "fast", "expected a number"),
-    ("orders", "2 0", "expected at least 1, got 0"),
-    ("orders", "2 x", "expected a whole number, got 'x'"),
+    ("gain", "1.5", "at most 1, got 1.5"),
+    ("orders", "2 0", "at least 1, got 0"),
+    ("orders", "2 x", "a whole number, got 'x'"),
+    ("law", "septic", "one of cubic, quintic"),
     ("max_cycles", "", "expected a value"),
 ])
 def test_the_validator_names_the_option_and_what_it_expects(dest, text, complaint):
@@ -67,36 +86,48 @@ def test_valid_text_passes_and_an_empty_optional_value_means_the_default():
     assert OptionValidator(fields["orders"]).validate("3 1").is_valid
     assert OptionValidator(fields["interval"]).validate("").is_valid
     assert fields["orders"].convert("3 1") == [3, 1]
+    assert fields["interval"].convert("") is None and fields["segment"].convert("") is None
 
 
-def test_form_values_parse_back_through_the_procedure_parser():
+def test_form_values_make_the_procedure_settings_and_the_run_settings():
     fields = by_dest(FUTURE)
-    argv = [*fields["gain"].argv("0.25"), *fields["law"].argv("cubic"), *fields["refine"].argv(True),
-            *fields["segment"].argv("rise fall"), *fields["orders"].argv("3 1"), *fields["interval"].argv(""),
-            *fields["out"].argv("x.mcap")]
-    args = parse_form(FUTURE, argv)
-    assert (args.gain, args.law, args.refine, args.segment, args.orders) == (
+    values = {"gain": fields["gain"].convert("0.25"), "law": "cubic", "refine": True,
+              "segment": fields["segment"].convert("rise fall"), "orders": fields["orders"].convert("3 1"),
+              "interval": fields["interval"].convert(""), "out": fields["out"].convert("x.mcap")}
+    options = FUTURE.make_settings(values)
+    assert (options.gain, options.law, options.refine, options.segment, options.orders) == (
         0.25, "cubic", True, ["rise", "fall"], [3, 1])
-    assert args.interval is None and args.out == Path("x.mcap") and args.rig == "demo"
+    run = run_settings(values, FUTURE)
+    assert run.interval is None and run.out == Path("x.mcap") and run.rig == "demo"
 
 
-@pytest.mark.parametrize("spec", PROCEDURES, ids=lambda spec: spec.name)
-def test_every_form_at_its_defaults_parses_back_to_the_procedure_defaults(spec):
-    # The console starts a run from these tokens: selftune's --u-min -inf once read as an
-    # option, and its tab could not start at all.
-    fields = option_fields(spec)
-    args = parse_form(spec, [token for f in fields
-                             for token in f.argv(f.action.default if f.kind != "text" else f.default_text)])
-    for field in fields:
-        assert getattr(args, field.dest) == field.action.default, field.flag
+@pytest.mark.parametrize("spec", specs(), ids=lambda spec: spec.name)
+def test_every_form_at_its_defaults_gives_the_procedure_defaults(spec):
+    fields = [f for f in option_fields(spec) if f.own]
+    values = {f.dest: (f.default if f.kind != "text" else f.convert(f.default_text)) for f in fields}
+    assert spec.make_settings(values) == spec.make_settings({}), spec.name
 
 
-def test_a_bad_form_raises_instead_of_exiting():
-    with pytest.raises(FormError, match="--gain"):
-        parse_form(FUTURE, ["--gain", "fast"])
+@pytest.mark.parametrize("spec", specs(), ids=lambda spec: spec.name)
+def test_the_command_line_at_its_defaults_gives_the_same_settings_as_the_form(spec):
+    parser = argparse.ArgumentParser()
+    add_settings(parser, spec.fields())
+    assert spec.make_settings(settings_values(parser.parse_args([]), spec.settings)) == spec.make_settings({})
+
+
+def test_a_bad_value_raises_naming_the_option():
+    with pytest.raises(BadValue, match="--gain"):
+        by_dest(FUTURE)["gain"].convert("fast")
+
+
+def test_the_transport_help_names_every_scheme_the_drivers_know():
+    from drivers.transports import schemes
+
+    help_text = next(f for f in fields_of(RunSettings) if f.name == "transport").describe()
+    assert all(f"{scheme}:" in help_text for scheme in schemes())
 
 
 def test_bench_console_options_and_a_bad_rig():
     args = build_parser().parse_args(["console", "--rig", "robot", "--transport", "virtual", "--seed", "2"])
     assert (args.rig, args.transport, args.seed) == ("robot", "virtual", 2)
-    assert run_console(argparse.Namespace(command=None, rig="no-such-rig")) == 2  # refused before any screen
+    assert run_console(rig="no-such-rig") == 2  # refused before any screen

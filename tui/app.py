@@ -1,7 +1,7 @@
 """The operator console (SPEC §9): `bench` with no command, or `bench console`.
 
 Layout: the rig panel and the motion panel on the left; on the right a tab per procedure of
-`bench.cli.procedures.PROCEDURES` (its validated option form), the run controls, the live
+the catalogue `bench.procedures.REGISTRY` (its validated settings form), the run controls, the live
 cycle plots, the convergence plot with the cycle table, and the event log; the footer lists
 the keys and the command palette (ctrl+p) finds every action.
 
@@ -16,7 +16,6 @@ ran about twice as slow as headless, at these rates a few tens of per cent
 
 from __future__ import annotations
 
-import argparse
 import sys
 import time
 from collections.abc import Iterable, Sequence
@@ -28,7 +27,9 @@ from textual.screen import Screen
 from textual.widgets import Footer, Header, TabbedContent, TabPane
 from textual.worker import Worker, WorkerState, get_current_worker
 
-from bench.cli.procedures import PROCEDURES, ProcedureSpec
+from bench.procedures import specs
+from bench.procedures.spec import ProcedureSpec
+from bench.start import run_settings
 from drivers.errors import BadValue, BenchError
 from tui.convergence import ConvergenceView
 from tui.cycle_table import CycleTable
@@ -36,7 +37,6 @@ from tui.event_log import EventLog
 from tui.feed import Batch
 from tui.live_view import LiveView
 from tui.motion_panel import MotionPanel
-from tui.options import parse_form
 from tui.procedure_form import ProcedureForm
 from tui.rig_link import RigLink, RunRequest
 from tui.rig_panel import RigPanel
@@ -86,7 +86,7 @@ class BenchConsole(App):
         super().__init__()
         self.link = RigLink(rig, transport, seed=seed, node=node, faults=faults, plant_params=plant_params)
         """The rig connection and its thread's work."""
-        self.procedures = list(PROCEDURES if procedures is None else procedures)
+        self.procedures = list(specs() if procedures is None else procedures)
         """The procedures, one tab each."""
         self.run_state = "connecting"
         """What the rig thread last said it is doing."""
@@ -114,7 +114,7 @@ class BenchConsole(App):
                 with TabbedContent(id="procedures"):
                     for spec in self.procedures[:1]:
                         with TabPane(spec.name, id=f"tab-{spec.name}"):
-                            yield ProcedureForm(spec, id=f"form-{spec.name}")
+                            yield ProcedureForm(spec, self.link.profile.name, id=f"form-{spec.name}")
                     for spec in self.procedures[1:]:
                         yield TabPane(spec.name, id=f"tab-{spec.name}")  # its form comes when first shown
                 yield RunControls(id="controls")
@@ -216,7 +216,7 @@ class BenchConsole(App):
             name = (pane.id or "").removeprefix("tab-")
             spec = next((s for s in self.procedures if s.name == name), None)
             if spec is not None:
-                pane.mount(ProcedureForm(spec, id=f"form-{spec.name}"))
+                pane.mount(ProcedureForm(spec, self.link.profile.name, id=f"form-{spec.name}"))
         self._update_controls()
 
     def on_worker_state_changed(self, message: Worker.StateChanged) -> None:
@@ -248,19 +248,21 @@ class BenchConsole(App):
             return
         motion = self.query_one(MotionPanel)
         link = self.link
-        argv = ["--rig", link.rig, "--transport", link.transport, "--seed", str(link.seed), "--node", str(link.node),
-                *[f"--fault={f}" for f in link.faults], *[f"--plant-param={p}" for p in link.plant_params]]
+        given = {"rig": link.rig, "transport": link.transport, "seed": link.seed, "node": link.node,
+                 "fault": list(link.faults), "plant_param": list(link.plant_params)}
         if motion.motion_arg and form.spec.plays_motion:  # identify, selftune and sweep make their own signals
-            argv += ["--motion", motion.motion_arg, *[f"--param={p}" for p in motion.param_args]]
+            given.update(motion=motion.motion_arg, param=list(motion.param_args))
         try:
-            args = parse_form(form.spec, [*argv, *form.argv()])
+            values = form.values()
+            run = run_settings({**given, **values}, form.spec)
         except BadValue as exc:
             self.notify(str(exc), severity="error")
             return
         self.cycles_seen, self._samples = 0, None
         self.query_one(CycleTable).reset()
         self.query_one(ConvergenceView).reset()
-        if link.start(RunRequest(form.spec, args)):
+        own = {f.dest: values[f.dest] for f in form.fields if f.own}
+        if link.start(RunRequest(form.spec, own, run)):
             self.run_state = "starting"
         self._update_controls()
 
@@ -322,22 +324,20 @@ class BenchConsole(App):
                                 lambda name=spec.name: self.action_show_procedure(name))
 
 
-def run_console(args: argparse.Namespace) -> int:
+def run_console(rig: str = "demo", transport: str = "virtual", seed: int = 0, node: int = 1,
+                fault: Iterable[str] = (), plant_param: Iterable[str] = ()) -> int:
     """Run the console until the operator quits; bare ``bench`` opens it on the embedded demo rig.
 
     Args:
-        args: parsed ``bench console`` options (``rig``, ``transport``, ``seed``; any missing
-            one takes its default, so the bare ``bench`` Namespace works too).
+        rig, transport, seed, node, fault, plant_param: the connection settings
+            (`bench.start.RunSettings`, as ``bench console`` takes them).
 
     Returns:
         0 after a normal quit, 2 when the rig profile cannot be used.
     """
     try:
-        app = BenchConsole(rig=getattr(args, "rig", None) or "demo",
-                           transport=getattr(args, "transport", None) or "virtual",
-                           seed=getattr(args, "seed", None) or 0, node=getattr(args, "node", None) or 1,
-                           faults=getattr(args, "fault", None) or (),
-                           plant_params=getattr(args, "plant_param", None) or ())
+        app = BenchConsole(rig=rig, transport=transport, seed=seed, node=node, faults=fault,
+                           plant_params=plant_param)
     except BenchError as exc:
         print(f"bench: error: {exc}", file=sys.stderr)
         return 2

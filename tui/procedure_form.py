@@ -2,20 +2,23 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 from textual.app import ComposeResult
 from textual.containers import Horizontal, VerticalScroll
 from textual.message import Message
 from textual.widgets import Checkbox, Input, Label, Select, Static
 
-from bench.cli.procedures import ProcedureSpec
+from bench.procedures.spec import ProcedureSpec
 from tui.options import OptionField, OptionValidator, option_fields
 
 
 class ProcedureForm(VerticalScroll):
-    """A field per option of ``bench run <spec.name>``, pre-filled with its default.
+    """A field per setting of ``bench run <spec.name>``, pre-filled with its default.
 
     Args:
-        spec: the procedure whose options the form edits.
+        spec: the procedure whose settings the form edits.
+        rig: the connected rig profile's name (its per-rig defaults fill the form).
     """
 
     DEFAULT_CSS = """
@@ -46,11 +49,11 @@ class ProcedureForm(VerticalScroll):
             """The form (for ``on(…, selector)``)."""
             return self.form
 
-    def __init__(self, spec: ProcedureSpec, *, id: str | None = None) -> None:
+    def __init__(self, spec: ProcedureSpec, rig: str | None = None, *, id: str | None = None) -> None:
         super().__init__(id=id)
         self.spec = spec
         """The procedure."""
-        self.fields = option_fields(spec)
+        self.fields = option_fields(spec, rig)
         """The options shown, the procedure's own first."""
         self._errors: dict[str, str] = {}
 
@@ -76,10 +79,10 @@ class ProcedureForm(VerticalScroll):
 
     def _editor(self, field: OptionField):
         if field.kind == "flag":
-            return Checkbox(value=bool(field.action.default), compact=True, id=self.field_id(field))
+            return Checkbox(value=bool(field.default), compact=True, id=self.field_id(field))
         if field.kind == "choice":
-            default = field.action.default
-            return Select([(str(c), c) for c in field.action.choices],
+            default = field.default
+            return Select([(str(c), c) for c in field.choices],
                           value=Select.NULL if default is None else default, allow_blank=default is None,
                           compact=True, id=self.field_id(field))
         return Input(field.default_text, placeholder="default" if not field.default_text else "",
@@ -113,23 +116,21 @@ class ProcedureForm(VerticalScroll):
         """Each invalid option's complaint, by dest."""
         return dict(self._errors)
 
-    def argv(self) -> list[str]:
-        """The form as ``bench run`` arguments (only the form's own options).
+    def values(self) -> dict[str, Any]:
+        """Every field's value by setting name (the procedure's own and the run's).
 
         Raises:
-            BadValue: a field holds a value its option refuses.
+            BadValue: a field holds a value its setting refuses.
         """
-        out: list[str] = []
+        out: dict[str, Any] = {}
         for field in self.fields:
             widget = self.query_one(f"#{self.field_id(field)}")
             if isinstance(widget, Checkbox):
-                out += field.argv(widget.value)
+                out[field.dest] = bool(widget.value)
             elif isinstance(widget, Select):
-                if widget.value is not Select.NULL:
-                    out += field.argv(widget.value)
+                out[field.dest] = field.default if widget.value is Select.NULL else widget.value
             else:
-                field.convert(widget.value)
-                out += field.argv(widget.value)
+                out[field.dest] = field.convert(widget.value)
         return out
 
     def _field_of(self, widget_id: str | None) -> OptionField | None:

@@ -1,10 +1,10 @@
 """The rig thread: the one thread that touches the driver while the console is open.
 
 `CanInterface` is not thread-safe, so a single thread worker opens the rig
-(`bench.session.open_rig`), polls it for heartbeats between runs, and runs each procedure
-with the same `bench.runner.Runner` and `logs.writer.RunLog` that `bench run` uses. The UI
-thread only queues requests and calls the runner's thread-safe operator actions; everything
-flows back through a `tui.feed.RunFeed`.
+(`bench.session.open_rig`), polls it for heartbeats between runs, and starts each run with
+the same `bench.start.start_run` that `bench run` uses. The UI thread only queues requests
+and calls the run handle's thread-safe operator actions; everything flows back through a
+`tui.feed.RunFeed`.
 
 The clock runs only during a run: it is configured (mode, interval) and started for each
 run and stopped after it, so a realtime clock never streams scans into an idle console, and
@@ -15,24 +15,22 @@ their safe codes.
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import queue
 import threading
 import time
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
-from bench.cli.procedures import ProcedureSpec
-from bench.cli.run import attach, default_log_path, parse_plant_params, run_metadata
 from bench.fault_placement import split_faults
-from bench.motion import parse_params
-from bench.runner import RunOptions, Runner, RunState
+from bench.procedures.spec import ProcedureSpec
+from bench.runner import RunState
 from bench.session import RigSession, open_rig, resolve_profile
+from bench.sinks import RunRecord
+from bench.start import RunHandle, RunSettings, parse_plant_params, start_run
 from drivers.errors import BenchError
 from drivers.profile import RigProfile
-from logs.writer import RunLog
 from tui.feed import FeedLog, RunFeed
 
 _POLL_S = 0.1  # heartbeat poll between runs, s; also the latency of picking up a new run
@@ -40,10 +38,11 @@ _POLL_S = 0.1  # heartbeat poll between runs, s; also the latency of picking up 
 
 @dataclass(frozen=True)
 class RunRequest:
-    """A run the operator started: which procedure, with the options parsed from its form."""
+    """A run the operator started: which procedure, its settings' values from the form, the run's settings."""
 
     spec: ProcedureSpec
-    args: argparse.Namespace
+    options: Mapping[str, Any]
+    run: RunSettings
 
 
 def _wall_event(kind: str, message: str, **data: Any) -> dict[str, Any]:
@@ -78,13 +77,13 @@ class RigLink:
         """The open rig while the rig thread serves (inspect only; the driver is the thread's)."""
         self._requests: queue.SimpleQueue[RunRequest] = queue.SimpleQueue()
         self._lock = threading.Lock()
-        self._runner: Runner | None = None
+        self._handle: RunHandle | None = None
         self._busy = False
         self._paused = False
         self._stop_pending = self._estop_pending = False
         self._shutdown = threading.Event()
         self._identity: dict[str, Any] = {}
-        self._log: FeedLog | None = None
+        self._log: RunRecord | None = None
         self._last_t = 0.0
 
     # --- the UI thread's side -----------------------------------------------------------------
@@ -110,8 +109,8 @@ class RigLink:
             if not self._busy or self._paused:
                 return
             self._paused = True
-            if self._runner is not None:
-                self._runner.pause()
+            if self._handle is not None:
+                self._handle.pause()
         self.feed.state("pausing")
         self._operator_event("pause", "operator: pause at the next cycle boundary")
 
@@ -121,8 +120,8 @@ class RigLink:
             if not self._paused:
                 return
             self._paused = False
-            if self._runner is not None:
-                self._runner.resume()
+            if self._handle is not None:
+                self._handle.resume()
         self.feed.state("running")
         self._operator_event("resume", "operator: resume")
 
@@ -137,8 +136,8 @@ class RigLink:
             if not self._busy:
                 return
             self._stop_pending, self._paused = True, False
-            if self._runner is not None:
-                self._runner.request_stop()
+            if self._handle is not None:
+                self._handle.stop()
         self.feed.state("stopping")
         self._operator_event("stop-request", "operator: stop at the cycle boundary")
 
@@ -148,8 +147,8 @@ class RigLink:
             if not self._busy:
                 return
             self._estop_pending, self._paused = True, False
-            if self._runner is not None:
-                self._runner.emergency_stop()
+            if self._handle is not None:
+                self._handle.emergency_stop()
         self.feed.state("emergency stop")
 
     def shutdown(self) -> None:
@@ -222,55 +221,39 @@ class RigLink:
         return out
 
     def _run(self, session: RigSession, request: RunRequest) -> None:
-        args, spec, iface = request.args, request.spec, session.iface
+        spec, run, iface = request.spec, request.run, session.iface
         try:
-            args.params = parse_params(args.param)
-            iface.clock.configure(args.interval or self.profile.sample_interval_s, args.mode)
+            iface.clock.configure(run.interval or self.profile.sample_interval_s, run.mode)
             run_session = dataclasses.replace(session, first_scan=iface.clock.start())
-            procedure = spec.build(args, run_session)
+            handle = start_run(spec, request.options, run, run_session, on_cycle=self._on_cycle,
+                               feed=lambda log: FeedLog(log, self.feed), console=True)
         except (BenchError, ValueError) as exc:
             self._end_refused(iface, f"{spec.name} not started: {exc}")
             return
-        out = args.out or default_log_path(spec.name, self.rig)
-        run_meta = run_metadata(args, spec.name, self.profile.name, self.transport, iface.interval_s, console=True)
-        try:
-            options = RunOptions(max_cycles=args.max_cycles, window=args.window,
-                                 cycle_faults=tuple(split_faults(args.fault)[1]))
-            runner = Runner(run_session, procedure, None, options, on_cycle=self._on_cycle)
-            run_log = RunLog(out, run=run_meta)
-        except BenchError as exc:
-            self._end_refused(iface, f"{spec.name} not started: {exc}")
-            return
         self.feed.snapshot = self._snapshot
-        runner.log = log = FeedLog(run_log, self.feed)
         with self._lock:
-            self._runner, self._log, self._last_t = runner, log, 0.0
+            self._handle, self._log, self._last_t = handle, handle.runner.log, 0.0
             if self._paused:
-                runner.pause()
+                handle.pause()
             if self._stop_pending:
-                runner.request_stop()
+                handle.stop()
             if self._estop_pending:
-                runner.emergency_stop()
+                handle.emergency_stop()
         self.feed.state("paused" if self._paused else "running")
         started = time.perf_counter()
         try:
-            attach(log, procedure, "attachments")
-            runner.run()
+            handle.run()
         finally:
-            result = {**runner.result(), "procedure": spec.name, "log": str(out),
+            result = {**handle.runner.result(), "procedure": spec.name, "log": str(handle.out),
                       "wall_s": round(time.perf_counter() - started, 3)}
             with self._lock:
-                self._runner, self._log = None, None
-            try:
-                attach(log, procedure, "final_attachments")  # what the run produced: a tuned table, a model
-                run_log.close(result=runner.result())
-            finally:
-                self._stop_clock(iface)
-                self.feed.snapshot = None
-                self.feed.status(force=True, values=self._snapshot())  # the stopped clock, with the result
-                with self._lock:
-                    self._busy = self._paused = False
-                self.feed.finished(result)
+                self._handle, self._log = None, None
+            self._stop_clock(iface)
+            self.feed.snapshot = None
+            self.feed.status(force=True, values=self._snapshot())  # the stopped clock, with the result
+            with self._lock:
+                self._busy = self._paused = False
+            self.feed.finished(result)
 
     def _on_cycle(self, state: RunState, summary: dict[str, Any]) -> None:
         # Runs on the rig thread at the cycle boundary; a pending pause takes hold right after.

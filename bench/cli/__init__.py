@@ -59,14 +59,16 @@ def _sine_sweep_alias(argv: list[str]) -> list[str]:
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``bench`` console script."""
     argv = _sine_sweep_alias(sys.argv[1:] if argv is None else list(argv))
-    args = build_parser(argv).parse_args(argv)
+    parser = build_parser(argv)
+    args = parser.parse_args(argv)
     if args.command is None:
         try:
+            # Imported only now: `bench run …` and `bench logs …` never load Textual.
             from tui.app import run_console
-        except ModuleNotFoundError:
+        except ModuleNotFoundError:  # an install without the console's dependencies
             parser.print_help()
             return 0
-        return run_console(args)
+        return run_console()
     try:
         return int(args.func(args) or 0)
     except BadValue as exc:

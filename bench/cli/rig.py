@@ -10,7 +10,14 @@ import threading
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from bench.cli.run import seed
+import drivers
+from bench.cli.options import add_settings
+from bench.files import write_atomically
+from bench.procedures.spec import fields_of
+from bench.start import RunSettings
+from drivers.errors import BadValue
+from drivers.profiles import load_profile
+from drivers.transports.gpib import ADDRESS_MAX
 
 if TYPE_CHECKING:
     from virtual_rig.node import RigNode
@@ -22,7 +29,6 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     cmds = rig.add_subparsers(dest="rig_command", metavar="COMMAND", required=True)
     serve = cmds.add_parser("serve", help="serve a simulated DAQ node until interrupted",
                             description="Serve a simulated DAQ node (SIGINT/SIGTERM stop it cleanly).")
-    serve.add_argument("--rig", default="demo", help="rig profile name or path (default demo)")
     serve.add_argument("--transport", default=None,
                        help="bus URL, e.g. udp_multicast:ff11::1234 or socketcan:vcan0 or virtual:CH")
     serve.add_argument("--gpib", action="append", default=None, metavar="pty|tcp:PORT",
@@ -30,8 +36,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                             "on a new pseudo-terminal, or on 127.0.0.1:PORT (tcp:0 picks a free port); "
                             "repeatable; each face's gpib: URL is printed on stderr")
     serve.add_argument("--gpib-addr", type=int, default=5, help="primary GPIB address of the rig (default 5)")
-    serve.add_argument("--node", type=int, default=1, help="node id 1..15 (default 1)")
-    serve.add_argument("--seed", type=seed, default=0, help="noise and fault seed (default 0)")
+    # The rig, node and seed as `bench run` and `bench console` take them.
+    add_settings(serve, [f for f in fields_of(RunSettings) if f.name in ("rig", "node", "seed")])
     serve.add_argument("--fault", action="append", default=[], metavar="SPEC", help="arm a fault (repeatable)")
     serve.add_argument("--fault-record", type=Path, default=None, metavar="PATH",
                        help="at a clean stop (SIGINT/SIGTERM), write as JSON what the node injected and the scan "
@@ -42,15 +48,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 def _serve(args: argparse.Namespace) -> int:
     if (args.transport is None) == (args.gpib is None):
-        from drivers.errors import BadValue
         raise BadValue("bench rig serve", "--transport and --gpib" if args.gpib else "neither",
                        "exactly one of --transport URL or --gpib pty|tcp:PORT")
     if args.gpib is not None:
         return _serve_gpib(args)
-    import drivers
+    # The simulator is imported only when it is served (virtual_rig never imports bench).
     from virtual_rig.node import RigNode
     from virtual_rig.plants import make_plant
-    from drivers.profiles import load_profile
 
     profile = load_profile(args.rig)
     bus = drivers.open_bus(args.transport)
@@ -71,10 +75,8 @@ def _serve(args: argparse.Namespace) -> int:
 
 
 def _serve_gpib(args: argparse.Namespace) -> int:
-    from drivers.errors import BadValue
-    from drivers.transports.gpib import ADDRESS_MAX
+    # The simulator is imported only when it is served (virtual_rig never imports bench).
     from virtual_rig.gpib_server import GpibServer
-    from drivers.profiles import load_profile
     from virtual_rig.scpi_rig import ScpiRig
 
     for face in args.gpib:
@@ -115,7 +117,4 @@ def fault_record(node: RigNode, faults: list[str], seed: int) -> dict[str, Any]:
 
 
 def _write_record(path: Path, record: dict[str, Any]) -> None:
-    # Whole or not at all: written beside the target and renamed, so a reader never sees half a file.
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(record) + "\n")
-    tmp.replace(path)
+    write_atomically(path, json.dumps(record) + "\n")  # a reader never sees half a record

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import Any, NamedTuple, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -80,8 +80,38 @@ class Procedure(Protocol):
         """Fields for the run's result (and ``--json``): at least ``verdict``."""
 
 
-# Optional, looked up by the runner and `bench run`: ``messages() -> list[(kind, message)]``
-# with kind ``"trace"`` (per-cycle arrays, `/bench/trace`) or ``"model"`` (estimates and
-# controller, `/bench/model`), drained after every valid cycle; ``attachments()`` and
-# ``final_attachments()`` -> list[(name, bytes, media type)], written into the log at the
-# start (inputs such as the motion file) and at the end of a run (a tuned table, a model).
+
+class Attachment(NamedTuple):
+    """A file kept in the run log: its name, its bytes and their media type."""
+
+    name: str
+    data: bytes
+    media_type: str
+
+
+# --- what a procedure may offer beyond `Procedure` (the runner and `bench.start` check with
+# isinstance): messages drained after every valid cycle, input files attached at the start of
+# a run, an output kept after every cycle and attached at the end.
+
+@runtime_checkable
+class HasMessages(Protocol):
+    """A procedure with per-cycle arrays or models for the log (``/bench/trace``, ``/bench/model``)."""
+
+    def messages(self) -> list[tuple[str, dict[str, Any]]]:
+        """``("trace" | "model", message)`` pairs of the cycle just finished."""
+
+
+@runtime_checkable
+class HasInputs(Protocol):
+    """A procedure that played files the log should keep (a motion, a table), read when it was built."""
+
+    def attachments(self) -> list[Attachment]:
+        """The input files, as attached at the start of the run."""
+
+
+@runtime_checkable
+class HasOutput(Protocol):
+    """A procedure that produces a file: a tuned table, an identified model, a Bode plot."""
+
+    def output(self) -> Attachment | None:
+        """What it has produced so far (None before there is anything)."""

@@ -19,19 +19,26 @@ drove the actuator into its limit.
 
 from __future__ import annotations
 
+import json
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from bench.control import (ArxIdentification, PrbsTest, arx_simulate, identify_arx, impulse_response, prbs_sampled,
                            xcorr)
 from bench.control.identification import CRITERIA
-from bench.procedures.base import CycleData, CyclePlan
+from bench.procedures.base import Attachment, CycleData, CyclePlan
+from bench.procedures.inputs import LoopOptions, hold_codes, loop_axis
+from bench.procedures.spec import ProcedureSpec, SettingError, number, setting, whole, whole_list
 from drivers.errors import BadValue
 from drivers.profile import AdcChannel, DacChannel
+
+if TYPE_CHECKING:
+    from bench.session import RigSession
+    from bench.start import RunSettings
 
 SELECTIONS = ("validation", "criterion")
 """Order-selection rules of `IdentifySettings.select`."""
@@ -297,6 +304,12 @@ class Identify:
         verdict = "ok" if fit is not None and fit >= self.settings.min_fit_pct else "poor-fit"
         return {"verdict": verdict, **self._outcome.figures}
 
+    def output(self) -> Attachment | None:
+        """The model as ``model.json`` (None before there is one)."""
+        model = self.model()
+        return None if model is None else Attachment("model.json", (json.dumps(model, indent=2) + "\n").encode(),
+                                                     "application/json")
+
     def model(self) -> dict[str, Any] | None:
         """The identified model as plain JSON (the ``--save-model`` file), or None before it exists."""
         if self._outcome is None:
@@ -393,3 +406,92 @@ class Identify:
         m = self._outcome.model
         return {"theta": np.concatenate((m.a, m.b)).tolist(), "order": list(m.order), "a": m.a.tolist(),
                 "b": m.b.tolist(), "fit_pct": m.fit_pct, "loss": m.loss}
+
+
+# --- bench run identify --------------------------------------------------------------------------
+
+_DEFAULTS = IdentifySettings()
+_PRBS = "PRBS test (Groves §3.3); the sample rate is the rig's, set with --interval"
+_MODEL = "model (Groves §3.4)"
+
+
+def monitor_spec(text: str) -> tuple[str, float] | str | None:
+    """``NAME=LIMIT`` (a channel and the |value| at which it saturates), ``none`` or ``auto``."""
+    if text.lower() in ("none", "auto"):
+        return None if text.lower() == "none" else "auto"
+    name, _, limit = text.partition("=")
+    try:
+        return name, float(limit)
+    except ValueError:
+        raise SettingError(f"expected CHANNEL=LIMIT, e.g. SERVOI=50, got {text!r}") from None
+
+
+@dataclass
+class IdentifyOptions(LoopOptions):
+    """`bench run identify`."""
+
+    method: str = setting("prbs", "prbs: this PRBS/ARX test; sine-sweep: the stepped-sine test, run as "
+                          "`bench run sweep` with its options", choices=("prbs", "sine-sweep"))
+    register: int = setting(_DEFAULTS.register, "shift-register stages, 2..11 except 8", group=_PRBS)
+    clock: float | None = setting(None, "PRBS clock; the sample rate must be an integer multiple", unit="Hz",
+                                  parse=number, default_text=f"{_DEFAULTS.clock_hz:g}", group=_PRBS)
+    hold: float | None = setting(None, "samples per PRBS bit, instead of --clock (clock = sample rate / hold)",
+                                 parse=number, group=_PRBS)
+    amplitude: float = setting(_DEFAULTS.amplitude, "PRBS level, ± about the offset, units of the channel",
+                               group=_PRBS)
+    periods: int = setting(_DEFAULTS.periods, "whole PRBS periods kept per record", min=1, group=_PRBS)
+    settle_periods: int = setting(_DEFAULTS.settle_periods, "leading periods dropped while the response settles",
+                                  min=1, group=_PRBS)
+    fractional_clock: bool = setting(False, "allow a clock that does not divide the sample rate (Groves's "
+                                     "noisy-correlation case)", group=_PRBS)
+    monitor: Any = setting("auto", "channel watched for actuator saturation and its limit (auto: SERVOI=50 when "
+                           "the rig has SERVOI, the mill's 50 mA valve; 'none' for no monitor)", parse=monitor_spec,
+                           metavar="CHANNEL=LIMIT", group=_PRBS)
+    na: list[int] = setting(list(_DEFAULTS.na_values), "A orders searched", parse=whole_list, metavar="N|N,M|N-M",
+                            group=_MODEL)
+    nb: list[int] | None = setting(None, "B lengths searched", parse=whole_list, metavar="N|N,M|N-M",
+                                   default_text="nb = na, Groves's ARX(n, n)", group=_MODEL)
+    nk: list[int] = setting(list(_DEFAULTS.nk_values), "delays searched, samples", parse=whole_list,
+                            metavar="N|N,M|N-M", group=_MODEL)
+    criterion: str = setting(_DEFAULTS.criterion, "information criterion ranking the structures",
+                             choices=tuple(CRITERIA), group=_MODEL)
+    select: str = setting(_DEFAULTS.select, "validation: fewest parameters within --fit-margin of the best "
+                          "validation fit (Groves); criterion: the criterion's choice", choices=SELECTIONS,
+                          group=_MODEL)
+    fit_margin: float = setting(_DEFAULTS.fit_margin, "validation-fit margin of --select validation",
+                                unit="percentage points", group=_MODEL)
+    max_hz: float = setting(_DEFAULTS.max_hz, "top of the model/data frequency-response comparison", unit="Hz",
+                            group=_MODEL)
+    lags: int | None = setting(None, "impulse-response samples", parse=whole, min=1, default_text="0.2 s worth",
+                               group=_MODEL)
+    min_fit: float = setting(_DEFAULTS.min_fit_pct, "cross-validation fit below which the verdict is poor-fit",
+                             unit="%", group=_MODEL)
+
+
+def build(options: IdentifyOptions, run: RunSettings, rig: RigSession) -> Identify:
+    """The PRBS test on the ``channel`` loop at the rig's sample rate."""
+    index, dac, feedback, _ = loop_axis(options.channel, rig)
+    sample_hz = 1.0 / rig.iface.interval_s
+    if options.hold is not None:
+        clock = clock_from_hold(options.hold, sample_hz)
+        if options.clock is not None and not math.isclose(options.clock, clock, rel_tol=1e-9):
+            raise BadValue("--clock with --hold", (options.clock, options.hold),
+                           f"a clock of sample rate / hold = {clock:g} Hz, or only one of the two")
+    else:
+        clock = IdentifySettings.clock_hz if options.clock is None else options.clock
+    scanned = list(rig.iface.channels)
+    monitor = options.monitor
+    if monitor == "auto":
+        monitor = ("SERVOI", 50.0) if any(c is not None and c.name == "SERVOI" for c in scanned) else None
+    settings = IdentifySettings(
+        register=options.register, clock_hz=clock, amplitude=options.amplitude, periods=options.periods,
+        settle_periods=options.settle_periods, offset=options.offset, na_values=tuple(options.na),
+        nk_values=tuple(options.nk), nb_values=None if options.nb is None else tuple(options.nb),
+        criterion=options.criterion, select=options.select, fit_margin=options.fit_margin, max_hz=options.max_hz,
+        lags=options.lags, min_fit_pct=options.min_fit, fractional_clock=options.fractional_clock,
+        saturation=monitor)
+    return Identify(settings, dac, feedback, sample_hz, scanned, hold_codes(rig), index)
+
+
+SPEC = ProcedureSpec("identify", "PRBS test and ARX identification of a rig loop", "Groves ch. 3",
+                     IdentifyOptions, build, plays_motion=False, saves="save_model")

@@ -14,11 +14,12 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from bench.procedures.base import CycleData, CyclePlan
+from bench.procedures.base import Attachment, CycleData, CyclePlan
 from bench.procedures.learning import (
     lead_error,
     learning_change,
@@ -27,8 +28,15 @@ from bench.procedures.learning import (
     repeatability_bounds,
     segment_errors,
 )
+from bench.procedures.inputs import load_sampled_motion, motion_attachment, motion_facts
+from bench.procedures.spec import ProcedureSpec, numbers, path, setting, text_value
+from bench.procedures.tablefile import TableOutput, parse_table
 from bench.procedures.window import DEFAULT_DECAY, DEFAULT_POINTS, window_table
 from drivers.errors import BadValue, BenchError
+
+if TYPE_CHECKING:
+    from bench.session import RigSession
+    from bench.start import RunSettings
 
 VERNON_BOUNDS = (2.0, 3.0, 4.0)
 """Error bounds of the robot's swing, vertical and horizontal axes, codes (ch. 6.3.4)."""
@@ -98,7 +106,9 @@ class Learn:
     name = "learn"
 
     def __init__(self, reference: np.ndarray, spans: Sequence[tuple[int, int]],
-                 settings: LearnSettings | None = None) -> None:
+                 settings: LearnSettings | None = None, *, inputs: Sequence[Attachment] = (),
+                 table_output: TableOutput | None = None) -> None:
+        self.inputs, self.table_output = list(inputs), table_output
         s = settings or LearnSettings()
         self.reference = np.asarray(reference, dtype=np.int64)
         if self.reference.ndim != 2 or len(self.reference) < 2:
@@ -205,6 +215,16 @@ class Learn:
         """The table to keep: the tuned command, or the best one seen if the run diverged."""
         return self.best_command if self.verdict == "diverged" else self.command
 
+    def attachments(self) -> list[Attachment]:
+        """The motion file it tunes (given when it was built)."""
+        return list(self.inputs)
+
+    def output(self) -> Attachment | None:
+        """The tuned table as CSV (with ``table_output``; None without)."""
+        if self.table_output is None:
+            return None
+        return self.table_output.render(self.tuned_table, self.result()["verdict"])
+
     # --- internals ---------------------------------------------------------------------------
     def _learn(self, error: np.ndarray, peak: np.ndarray) -> tuple[dict[str, Any], np.ndarray]:
         """One learning step: summary fields and the change made to the command."""
@@ -254,3 +274,96 @@ class Learn:
         self.last_trace = {"command": np.asarray(command).T.tolist(), "response": np.asarray(response).T.tolist(),
                            "error": error.T.tolist(), "change": change.T.tolist()}
 
+
+
+# --- bench run learn -----------------------------------------------------------------------------
+
+_LEARN_DEFAULTS = LearnSettings()
+_LEARNING = "learning (Vernon ch. 6)"
+
+
+@dataclass
+class LearningOptions:
+    """The learning rule's options, shared by `bench run learn` and `bench run speedup --learn`."""
+
+    gain: list[float] = setting([_LEARN_DEFAULTS.gain], "learning gain L per axis, 0 < L ≤ 1", parse=numbers,
+                                metavar="L[,L…]", group=_LEARNING)
+    bounds: list[float] | None = setting(None, "error bound per axis", unit="codes", parse=numbers, metavar="B[,B…]",
+                                         default_text="Vernon's 2,3,4 on a 3-axis rig, else 3 per axis",
+                                         group=_LEARNING)
+    lead: int = setting(_LEARN_DEFAULTS.lead, "phase lead p: sample i learns from the error p samples later "
+                        "(1 = none)", min=1, group=_LEARNING)
+    decay: float = setting(_LEARN_DEFAULTS.decay, "window exponent at the segment end", group=_LEARNING)
+    window_points: int = setting(_LEARN_DEFAULTS.window_points, "nodes of the window look-up table", group=_LEARNING)
+    filter: float = setting(_LEARN_DEFAULTS.filter_pole, "single-pole filter on the change, its pole; 0 = off",
+                            min=0, below=1, metavar="POLE", group=_LEARNING)
+    cycles_per_datum: int = setting(_LEARN_DEFAULTS.max_cycles_per_datum,
+                                    "updates at one datum sample before it is skipped", min=1, group=_LEARNING)
+    learn_cycles: int = setting(_LEARN_DEFAULTS.max_cycles, "learning cycles before giving up as not converged",
+                                min=1, group=_LEARNING)
+    divergence: float = setting(_LEARN_DEFAULTS.divergence, "stop as diverged when a peak error exceeds this × "
+                                "the best so far + the bound", group=_LEARNING)
+    auto_bounds: int = setting(0, "measure the bounds from N ≥ 2 untuned repeatability cycles first (0: off)",
+                               metavar="N", group=_LEARNING)
+    bound_sigma: float = setting(_LEARN_DEFAULTS.bound_sigma,
+                                 "standard deviations of the scatter an automatic bound allows", group=_LEARNING)
+
+    def learn_settings(self, n_axes: int, envelope: list[float]) -> LearnSettings:
+        """The rule's `LearnSettings` on a rig of ``n_axes`` axes."""
+        if self.auto_bounds:
+            bounds = None
+        elif self.bounds is not None:
+            bounds = self.bounds
+        else:
+            bounds = list(VERNON_BOUNDS) if n_axes == len(VERNON_BOUNDS) else [3.0]
+        return LearnSettings(gain=self.gain, bounds=bounds, lead=self.lead, decay=self.decay,
+                             window_points=self.window_points, filter_pole=self.filter,
+                             max_cycles_per_datum=self.cycles_per_datum, max_cycles=self.learn_cycles,
+                             divergence=self.divergence, envelope=envelope, repeat_cycles=self.auto_bounds,
+                             bound_sigma=self.bound_sigma)
+
+
+@dataclass
+class LearnOptions(LearningOptions):
+    """`bench run learn`."""
+
+    segment: list[str] | None = setting(None, "segment to tune (repeatable; default: the motion's tuned segments)",
+                                        parse=text_value, repeat=True, metavar="NAME")
+    initial_table: Path | None = setting(None, "start learning from this table (one saved by --save-table) instead "
+                                         "of the untuned motion: a run that was stopped or lost its node resumes "
+                                         "where it left off", parse=path, metavar="PATH")
+    envelope: list[float] = setting([_LEARN_DEFAULTS.envelope], "stop at once if |error| exceeds this anywhere, "
+                                    "per axis", unit="codes", parse=numbers, metavar="E[,E…]")
+    save_table: Path | None = setting(None, "write the tuned table here (CSV) after every cycle; replay it with "
+                                      "play --table", parse=path, metavar="PATH")
+
+
+def build(options: LearnOptions, run: RunSettings, rig: RigSession) -> Learn:
+    """Learn on the motion's tuned segments (or ``segment``), from the untuned motion or ``initial_table``."""
+    motion, sampled = load_sampled_motion(run, rig)
+    names = options.segment or [span.name for span in sampled.segments if span.tuned]
+    if not names:
+        raise BadValue("--segment", None, "a segment to tune (the motion marks none as tuned)")
+    spans = [sampled.segment(name) for name in names]
+    facts = motion_facts(motion, sampled, "learn", segments=",".join(names))
+    proc = Learn(sampled.codes, [(s.start, s.stop) for s in spans],
+                 options.learn_settings(sampled.codes.shape[1], options.envelope),
+                 inputs=motion_attachment(getattr(motion, "source", None)),
+                 table_output=TableOutput(tuple(sampled.axes), facts))
+    if options.initial_table is not None:
+        where = f"--initial-table {options.initial_table}"
+        try:
+            initial = parse_table(options.initial_table.read_text(), where)
+        except OSError as exc:
+            raise BadValue("--initial-table", str(options.initial_table),
+                           f"a readable table file ({exc.strerror})") from None
+        if initial.shape != sampled.codes.shape:
+            raise BadValue(f"{where} shape", initial.shape,
+                           f"{sampled.codes.shape}: the motion's samples and axes (same motion, parameters, interval)")
+        # The motion stays the reference (the target response); only the command starts tuned.
+        proc.command, proc.best_command = initial.copy(), initial.copy()
+    return proc
+
+
+SPEC = ProcedureSpec("learn", "self-learning tuning of the command for tracking accuracy", "Vernon ch. 6",
+                     LearnOptions, build, saves="save_table")

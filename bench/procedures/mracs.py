@@ -20,16 +20,22 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from bench.control.mracs import Mracs, MracsSettings
+from bench.control.mracs import Mracs, MracsSettings, second_order_plant
 from bench.motion.motion import SampledMotion
 from bench.motion.tuned import invert_discrete, tuned_samples, zoh_second_order
 from bench.procedures.base import CycleData, CyclePlan
+from bench.procedures.inputs import feedback_index, load_sampled_motion, per_axis
+from bench.procedures.spec import ProcedureSpec, numbers, setting
 from drivers.errors import BadValue
 from drivers.scan import Scan
+
+if TYPE_CHECKING:
+    from bench.session import RigSession
+    from bench.start import RunSettings
 
 TUNINGS = ("discrete", "continuous")
 
@@ -176,3 +182,60 @@ class MracsRun:
 def _peak(error: np.ndarray, mask: np.ndarray) -> list[float] | None:
     rows = mask[:len(error)]
     return np.round(np.abs(error[rows]).max(axis=0), 1).tolist() if rows.any() else None
+
+
+# --- bench run mracs -----------------------------------------------------------------------------
+
+_CONTROL, _RUN = MracsSettings(), MracsRunSettings()
+_MRACS = "MRACS (Vernon ch. 7; defaults: table 7.7's 15 ms and model)"
+VERNON_MOTION = "vernon-6.14"
+"""Vernon ran the MRACS on the table 6.14 motion (ch. 7.4.4): the motion on a rig that names none."""
+
+
+@dataclass
+class MracsOptions:
+    """`bench run mracs`."""
+
+    plant_hz: list[float] = setting([10.0], "nominal natural frequency of each axis's command→feedback loop "
+                                    "(measure it with `bench run sweep`)", unit="Hz", parse=numbers,
+                                    metavar="F[,F…]", group=_MRACS)
+    plant_zeta: list[float] = setting([0.5], "nominal damping ratio of each axis", parse=numbers, metavar="Z[,Z…]",
+                                      group=_MRACS)
+    plant_gain: list[float] = setting([1.0], "nominal static gain of each axis, feedback per command code",
+                                      parse=numbers, metavar="G[,G…]", group=_MRACS)
+    a1: float = setting(_CONTROL.a1, "model damping term 2ζωn", unit="1/s", group=_MRACS)
+    a2: float = setting(_CONTROL.a2, "model stiffness term ωn²", unit="1/s²", group=_MRACS)
+    q: list[float] = setting(list(_CONTROL.q), "diagonal of the Lyapunov Q", parse=numbers, metavar="QPOS,QVEL",
+                             group=_MRACS)
+    sigma: float = setting(_CONTROL.sigma, "velocity weighting of the adaptation", group=_MRACS)
+    f1: float = setting(_CONTROL.f1, "adaptation gain: integral, state terms", group=_MRACS)
+    f2: float = setting(_CONTROL.f2, "adaptation gain: proportional, state terms", group=_MRACS)
+    f3: float = setting(_CONTROL.f3, "adaptation gain: integral, model-input term", group=_MRACS)
+    f4: float = setting(_CONTROL.f4, "adaptation gain: proportional, model-input term", group=_MRACS)
+    velocity_filter: float = setting(_CONTROL.velocity_filter_s, "time constant of the velocity filter "
+                                     "(default: table 7.7's decay 0.25 per 15 ms tick)", unit="s",
+                                     metavar="SECONDS", group=_MRACS)
+    tuning: str = setting(_RUN.tuning, "tuned-segment law: eq. 7.63 or eqs. 7.48–7.52 sampled", choices=TUNINGS,
+                          group=_MRACS)
+    lead_in: float = setting(_RUN.lead_in_s, "time at the start position before the motion (default: 50 ticks "
+                             "of 15 ms)", unit="s", group=_MRACS)
+    cycles: int = setting(_RUN.cycles, "motions to run", min=1, group=_MRACS)
+
+
+def build(options: MracsOptions, run: RunSettings, rig: RigSession) -> MracsRun:
+    """The MRACS on every axis of the motion sampled for the rig."""
+    _, sampled = load_sampled_motion(run, rig, default=VERNON_MOTION)
+    n = sampled.codes.shape[1]
+    plants = [second_order_plant(2 * math.pi * f, z, g) for f, z, g in
+              zip(per_axis(options.plant_hz, n, "--plant-hz"), per_axis(options.plant_zeta, n, "--plant-zeta"),
+                  per_axis(options.plant_gain, n, "--plant-gain"))]
+    if len(options.q) != 2:
+        raise BadValue("--q", options.q, "two weights QPOS,QVEL")
+    control = MracsSettings(rig.iface.interval_s, options.a1, options.a2, (options.q[0], options.q[1]),
+                            options.sigma, options.f1, options.f2, options.f3, options.f4, options.velocity_filter)
+    return MracsRun(sampled, plants, control, MracsRunSettings(options.cycles, options.tuning, options.lead_in),
+                    feedback_index(rig), [(dac.min_code, dac.max_code) for dac, _ in rig.profile.axes])
+
+
+SPEC = ProcedureSpec("mracs", "model-reference adaptive control with model-based tuned commands", "Vernon ch. 7",
+                     MracsOptions, build, run_defaults={"interval": _CONTROL.interval_s})

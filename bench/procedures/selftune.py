@@ -27,18 +27,26 @@ to the first restart (the loop before a plant change), and so on to the end.
 
 from __future__ import annotations
 
+import json
 import math
 from dataclasses import dataclass, field, replace
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import scipy.signal
 
 from bench.control import SelfTuner, SelfTunerConfig, Tick, desired_poles, reference_waveform, step_figures
-from bench.procedures.base import CycleData, CyclePlan
+from bench.procedures.base import Attachment, CycleData, CyclePlan
+from bench.control.references import Reference
+from bench.procedures.inputs import LoopOptions, hold_codes, loop_axis
+from bench.procedures.spec import ProcedureSpec, number, setting
 from drivers.errors import BadValue
 from drivers.profile import AdcChannel, DacChannel
 from drivers.scan import Scan
+
+if TYPE_CHECKING:
+    from bench.session import RigSession
+    from bench.start import RunSettings
 
 
 @dataclass(frozen=True)
@@ -259,6 +267,12 @@ class Selftune:
         })
         return {"verdict": "ok" if self.done else "incomplete", **out}
 
+    def output(self) -> Attachment | None:
+        """The model as ``model.json`` (None before there is one)."""
+        model = self.model()
+        return None if model is None else Attachment("model.json", (json.dumps(model, indent=2) + "\n").encode(),
+                                                     "application/json")
+
     def model(self) -> dict[str, Any] | None:
         """The final estimate as plain JSON (the ``--save-model`` file), or None before switch-on."""
         tuner = self.tuner
@@ -363,3 +377,88 @@ class Selftune:
         if gain == 0:
             return np.zeros_like(r)
         return scipy.signal.lfilter(b * t.sum() / gain, t, r)
+
+
+# --- bench run selftune --------------------------------------------------------------------------
+
+_DEFAULTS, _TUNER = SelftuneSettings(), SelfTunerConfig()
+_REFERENCE = "reference and run (SPEC §7.3)"
+_SELF_TUNER = "self-tuner (Groves §4, App. B8)"
+
+
+@dataclass
+class SelftuneOptions(LoopOptions):
+    """`bench run selftune`."""
+
+    reference: str = setting(_DEFAULTS.reference, "reference waveform", choices=tuple(r.value for r in Reference),
+                             group=_REFERENCE)
+    amplitude: float = setting(_DEFAULTS.amplitude, "reference level, units of the loop", group=_REFERENCE)
+    hz: float = setting(_DEFAULTS.hz, "square-wave / sine frequency", unit="Hz", group=_REFERENCE)
+    step_at: float = setting(_DEFAULTS.step_at_s, "time of the step", unit="s", group=_REFERENCE)
+    duration: float = setting(_DEFAULTS.duration_s, "run length", unit="s", group=_REFERENCE)
+    cycle: float = setting(_DEFAULTS.cycle_s, "length of one logged cycle", unit="s", group=_REFERENCE)
+    evaluate_after: float = setting(_DEFAULTS.evaluate_after_s, "settling after switch-on (or a restart) before "
+                                    "the response is judged", unit="s", group=_REFERENCE)
+    na: int = setting(_TUNER.na, "A coefficients", group=_SELF_TUNER)
+    nb: int = setting(_TUNER.nb, "B coefficients", group=_SELF_TUNER)
+    nk: int = setting(_TUNER.nk, "input delay", unit="samples", group=_SELF_TUNER)
+    wn: float = setting(_TUNER.wn, "desired natural frequency", unit="rad/s", group=_SELF_TUNER)
+    zeta: float = setting(_TUNER.zeta, "desired damping ratio", group=_SELF_TUNER)
+    lam: float = setting(_TUNER.lam, "RLS forgetting factor", group=_SELF_TUNER)
+    p0: float = setting(_TUNER.p0, "initial and reset covariance", group=_SELF_TUNER)
+    plain_rls: bool = setting(False, "plain RLS instead of the UD-factorised form", group=_SELF_TUNER)
+    trace_max: float | None = setting(_TUNER.trace_max, "covariance trace bound", parse=number, default_text="none",
+                                      group=_SELF_TUNER)
+    kucera_tol: float = setting(_TUNER.kucera_tol, "Kucera common-factor tolerance (0 skips it)",
+                                group=_SELF_TUNER)
+    max_condition: float = setting(_TUNER.max_condition, "refuse syntheses worse conditioned than this",
+                                   group=_SELF_TUNER)
+    settle_samples: int = setting(_TUNER.settle_samples, "switch on at this sample (0.5 s at 200 Hz at the "
+                                  "default; -1 = only on convergence)", group=_SELF_TUNER)
+    converge_tol: float | None = setting(_TUNER.converge_tol, "relative change of θ over the window that counts "
+                                         "as converged", parse=number, default_text="none: off", group=_SELF_TUNER)
+    converge_window: int = setting(_TUNER.converge_window, "samples of the convergence test", min=1,
+                                   group=_SELF_TUNER)
+    no_freeze: bool = setting(False, "keep estimating after convergence", group=_SELF_TUNER)
+    monitor_window: int = setting(_TUNER.monitor_window, "samples over which the performance monitor weighs the "
+                                  "prediction error after convergence (1 s at 200 Hz at the default)", min=1,
+                                  group=_SELF_TUNER)
+    restart_share: float = setting(_TUNER.restart_share, "restart when a re-fit of the model would remove more "
+                                   "than this share of the prediction error over the monitor window",
+                                   group=_SELF_TUNER)
+    restart_inflation: float = setting(_TUNER.restart_inflation, "a restart multiplies the estimator covariance "
+                                       "by this (0 resets it to --p0 instead)", group=_SELF_TUNER)
+    error_floor: float = setting(_TUNER.error_floor, "RMS prediction error never counted as degraded, units",
+                                 group=_SELF_TUNER)
+    theta_limit: float = setting(_TUNER.theta_limit, "|θ| beyond this is a diverging estimate", group=_SELF_TUNER)
+    jump_threshold: float | None = setting(_TUNER.jump_threshold, "a jump in y larger than this resets the "
+                                           "covariance, units", parse=number, default_text="none", group=_SELF_TUNER)
+    u_range: float = setting(_DEFAULTS.u_range, "keep the control within ± this many reference amplitudes of the "
+                             "offset (0 = only the channel's limits and --u-min/--u-max)", group=_SELF_TUNER)
+    u_min: float = setting(_TUNER.u_min, "lowest control, units about the offset (default: the channel's limit)",
+                           group=_SELF_TUNER)
+    u_max: float = setting(_TUNER.u_max, "highest control (default: the channel's limit)", group=_SELF_TUNER)
+    du_max: float | None = setting(_TUNER.du_max, "largest control change per sample", parse=number,
+                                   default_text="none", group=_SELF_TUNER)
+
+
+def build(options: SelftuneOptions, run: RunSettings, rig: RigSession) -> Selftune:
+    """The self-tuner on the ``channel`` loop at the rig's sample rate (seeded by the run's seed)."""
+    index, dac, feedback, column = loop_axis(options.channel, rig)
+    sample_hz = 1.0 / rig.iface.interval_s
+    o = options
+    tuner = SelfTunerConfig(
+        na=o.na, nb=o.nb, nk=o.nk, fs=sample_hz, wn=o.wn, zeta=o.zeta, lam=o.lam, p0=o.p0, ud=not o.plain_rls,
+        trace_max=o.trace_max, kucera_tol=o.kucera_tol or None, max_condition=o.max_condition,
+        settle_samples=None if o.settle_samples == -1 else o.settle_samples, converge_window=o.converge_window,
+        converge_tol=o.converge_tol, freeze_when_converged=not o.no_freeze, monitor_window=o.monitor_window,
+        restart_share=o.restart_share, restart_inflation=o.restart_inflation or None, error_floor=o.error_floor,
+        theta_limit=o.theta_limit, jump_threshold=o.jump_threshold, u_min=o.u_min, u_max=o.u_max, du_max=o.du_max)
+    settings = SelftuneSettings(tuner=tuner, reference=o.reference, amplitude=o.amplitude, hz=o.hz,
+                                step_at_s=o.step_at, duration_s=o.duration, cycle_s=o.cycle, offset=o.offset,
+                                evaluate_after_s=o.evaluate_after, seed=run.seed, u_range=o.u_range or None)
+    return Selftune(settings, dac, feedback, column, sample_hz, hold_codes(rig), index)
+
+
+SPEC = ProcedureSpec("selftune", "pole-placement self-tuning control of a rig loop", "Groves ch. 4",
+                     SelftuneOptions, build, plays_motion=False, saves="save_model")

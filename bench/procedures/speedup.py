@@ -11,19 +11,28 @@ table there for accuracy (ch. 8.5.5).
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from bench.motion import SampledMotion, equal_demand_durations, feasibility, geometric_durations
-from bench.procedures.base import CycleData, CyclePlan
-from bench.procedures.learn import Learn, LearnSettings, TrackingEnvelopeExceeded
+from bench.procedures.base import Attachment, CycleData, CyclePlan
+from bench.procedures.inputs import load_sampled_motion, motion_attachment, motion_facts
+from bench.procedures.learn import Learn, LearningOptions, LearnSettings, TrackingEnvelopeExceeded
 from bench.procedures.learning import per_axis
 from bench.procedures.saturation import SaturationMonitor, velshapfac
+from bench.procedures.spec import ProcedureSpec, numbers, path, setting, text_value, whole
+from bench.procedures.tablefile import TableOutput
 from bench.procedures.velocity import DEFAULT_CUTOFF_HZ, estimate_velocity
 from drivers.errors import BadValue
 from drivers.profile import RigProfile
+
+if TYPE_CHECKING:
+    from bench.session import RigSession
+    from bench.start import RunSettings
 
 SCHEDULES = {"geometric": geometric_durations, "equal-demand": equal_demand_durations}
 """Duration schedules of ch. 8.4.1: eq. 8.7 ``T(k+1) = R·T(k)`` and eq. 8.8 (equal steps of 1/T²)."""
@@ -76,7 +85,9 @@ class Speedup:
     name = "speedup"
 
     def __init__(self, motion: SampledMotion, settings: SpeedupSettings | None = None,
-                 profile: RigProfile | None = None) -> None:
+                 profile: RigProfile | None = None, *, inputs: Sequence[Attachment] = (),
+                 table_output: TableOutput | None = None) -> None:
+        self.inputs, self.table_output = list(inputs), table_output
         s = settings or SpeedupSettings()
         if not 0 < s.R < 1:
             raise BadValue("duration reduction factor R", s.R, "a number in (0, 1)")
@@ -189,6 +200,17 @@ class Speedup:
             return self.learner.tuned_table
         return None if self.accepted is None else self.accepted.codes
 
+    def attachments(self) -> list[Attachment]:
+        """The motion file it shortens (given when it was built)."""
+        return list(self.inputs)
+
+    def output(self) -> Attachment | None:
+        """The tuned table as CSV (with ``table_output``, once there is one)."""
+        table = self.tuned_table
+        if self.table_output is None or table is None:
+            return None
+        return self.table_output.render(table, self.result()["verdict"])
+
     # --- internals ---------------------------------------------------------------------------
     def _duration(self, motion: SampledMotion) -> float:
         span = motion.segment(self.segment)
@@ -224,3 +246,51 @@ class Speedup:
 
 
 __all__ = ["SCHEDULES", "Speedup", "SpeedupSettings", "velshapfac"]
+
+
+# --- bench run speedup ---------------------------------------------------------------------------
+
+_DEFAULTS = SpeedupSettings()
+_SPEEDUP = "speed-up (Vernon ch. 8)"
+
+
+@dataclass
+class SpeedupOptions(LearningOptions):
+    """`bench run speedup` (the learning options apply with ``--learn``)."""
+
+    reduction: float = setting(_DEFAULTS.R, "duration reduction factor per cycle, 0 < R < 1", flag="--R",
+                               group=_SPEEDUP)
+    schedule: str = setting(_DEFAULTS.schedule, "duration schedule: T(k+1)=R·T(k), or equal steps of 1/T²",
+                            choices=tuple(sorted(SCHEDULES)), group=_SPEEDUP)
+    cutoff: float = setting(_DEFAULTS.cutoff, "SP6 below this on any axis means saturation", group=_SPEEDUP)
+    segment: str | None = setting(None, "segment to shorten", parse=text_value,
+                                  default_text="the motion's first tuned one", group=_SPEEDUP)
+    law: str = setting(_DEFAULTS.law, "the segment's command law, for SP6", group=_SPEEDUP)
+    min_duration: float = setting(_DEFAULTS.min_duration_s, "never shorten below this", unit="s", group=_SPEEDUP)
+    speedup_cycles: int = setting(_DEFAULTS.max_cycles, "speed-up cycles before giving up", min=1, group=_SPEEDUP)
+    velocity_cutoff: float = setting(_DEFAULTS.velocity_cutoff_hz, "corner of the velocity estimate's 2nd-order "
+                                     "filter", unit="Hz", group=_SPEEDUP)
+    velocity_lead: int | None = setting(None, "lead compensating that filter", unit="samples", parse=whole,
+                                        default_text="its group delay", group=_SPEEDUP)
+    learn: bool = setting(False, "then run learn at the chosen duration (ch. 8.5.5)", group=_SPEEDUP)
+    envelope: list[float] = setting([_DEFAULTS.envelope], "stop at once if |error| exceeds this anywhere, "
+                                    "per axis", unit="codes", parse=numbers, metavar="E[,E…]")
+    save_table: Path | None = setting(None, "write the tuned table here (CSV) after every cycle; replay it with "
+                                      "play --table", parse=path, metavar="PATH")
+
+
+def build(options: SpeedupOptions, run: RunSettings, rig: RigSession) -> Speedup:
+    """Shorten the segment of the motion sampled for the rig; learn at the chosen duration with ``learn``."""
+    motion, sampled = load_sampled_motion(run, rig)
+    n_axes = sampled.codes.shape[1]
+    settings = SpeedupSettings(
+        R=options.reduction, schedule=options.schedule, cutoff=options.cutoff, segment=options.segment,
+        law=options.law, min_duration_s=options.min_duration, max_cycles=options.speedup_cycles,
+        velocity_cutoff_hz=options.velocity_cutoff, velocity_lead=options.velocity_lead, envelope=options.envelope,
+        learn=options.learn_settings(n_axes, options.envelope) if options.learn else None)
+    return Speedup(sampled, settings, rig.profile, inputs=motion_attachment(getattr(motion, "source", None)),
+                   table_output=TableOutput(tuple(sampled.axes), motion_facts(motion, sampled, "speedup")))
+
+
+SPEC = ProcedureSpec("speedup", "shorten a segment cycle by cycle until the actuators saturate", "Vernon ch. 8",
+                     SpeedupOptions, build, saves="save_table")

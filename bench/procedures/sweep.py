@@ -18,15 +18,22 @@ import io
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from bench.control.freqresp import (Z95, SinePoint, SineStep, TfFit, fit_transfer_function, natural_frequency_hz,
                                     sine_response, sine_wave, stepped_sine)
 from bench.motion import poly_eval, solve_poly
-from bench.procedures.base import CycleData, CyclePlan
+from bench.procedures.base import Attachment, CycleData, CyclePlan
+from bench.procedures.inputs import feedback_index, per_axis
+from bench.procedures.spec import ProcedureSpec, number, numbers, path, setting, text_value
 from drivers.errors import BadValue
+
+if TYPE_CHECKING:
+    from bench.session import RigSession
+    from bench.start import RunSettings
 
 APPROACH_S = 1.0
 
@@ -223,6 +230,65 @@ class Sweep:
         plt.close(fig)
         return buf.getvalue()
 
-    def attachments(self) -> list[tuple[str, bytes, str]]:
-        """The Bode plot, once the sweep is done (the runner attaches it at the end)."""
-        return [("bode.png", self.bode_png(), "image/png")] if self.done else []
+    def output(self) -> Attachment | None:
+        """The Bode plot, once the sweep is done (``--bode`` and the log's final attachments)."""
+        return Attachment("bode.png", self.bode_png(), "image/png") if self.done else None
+
+
+# --- bench run sweep -----------------------------------------------------------------------------
+
+_DEFAULTS = SweepSettings()
+_SINE = "stepped sine (Vernon ch. 5.2)"
+
+
+@dataclass
+class SweepOptions:
+    """`bench run sweep`."""
+
+    axis: list[str] | None = setting(None, "axis (DAC name) to sweep, repeatable", parse=text_value, repeat=True,
+                                     metavar="NAME", default_text="every axis", group=_SINE)
+    freqs: list[float] | None = setting(None, "frequencies", unit="Hz", parse=numbers, metavar="F[,F…]",
+                                        default_text="--points log-spaced from --fmin to --fmax", group=_SINE)
+    fmin: float = setting(0.5, "lowest frequency", unit="Hz", group=_SINE)
+    fmax: float | None = setting(None, "highest frequency", unit="Hz", parse=number,
+                                 default_text="30, or 0.3 × the sample rate if that is lower", group=_SINE)
+    points: int = setting(16, "frequencies between fmin and fmax", group=_SINE)
+    amplitude: float = setting(_DEFAULTS.amplitude, "sine amplitude", unit="codes", group=_SINE)
+    hold: list[float] | None = setting(None, "codes the axes hold, the sine's centre", parse=numbers,
+                                       metavar="C[,C…]", default_text="the profile's safe codes", group=_SINE)
+    settle: float = setting(_DEFAULTS.settle_s, "settling per frequency", unit="s", group=_SINE)
+    settle_periods: int = setting(_DEFAULTS.settle_periods, "settling per frequency, periods, if longer",
+                                  group=_SINE)
+    integrate: float = setting(_DEFAULTS.integrate_s, "integration per frequency", unit="s", group=_SINE)
+    integrate_periods: int = setting(_DEFAULTS.integrate_periods,
+                                     "integration per frequency, whole periods, if longer", group=_SINE)
+    fit: list[float] = setting([float(v) for v in _DEFAULTS.orders], "fit orders: real poles, quadratic poles, "
+                               "real zeros, quadratic zeros", parse=numbers, metavar="RP,CP,RZ,CZ", group=_SINE)
+    gain_only: bool = setting(False, "fit the gain data only (default: gain and phase)", group=_SINE)
+    bode: Path | None = setting(None, "write the Bode plot (PNG) here at the end", parse=path, metavar="PATH",
+                                group=_SINE)
+
+
+def build(options: SweepOptions, run: RunSettings, rig: RigSession) -> Sweep:
+    """Sweep the chosen axes about their hold codes, from where the rig's first scan found them."""
+    names = [dac.name for dac, _ in rig.profile.axes]
+    for name in options.axis or []:
+        if name not in names:
+            raise BadValue("--axis", name, f"one of {', '.join(names)}")
+    orders = tuple(int(v) for v in options.fit)
+    if len(orders) != 4 or any(v != o for v, o in zip(options.fit, orders)):
+        raise BadValue("--fit", options.fit, "four whole numbers RP,CP,RZ,CZ")
+    fmax = options.fmax if options.fmax is not None else min(30.0, 0.3 / rig.iface.interval_s)
+    freqs = options.freqs if options.freqs is not None else np.geomspace(options.fmin, fmax, options.points).tolist()
+    settings = SweepSettings(tuple(freqs), options.amplitude, options.settle, options.settle_periods,
+                             options.integrate, options.integrate_periods, orders, not options.gain_only)
+    safe = [float(rig.profile.safe_codes[dac.index]) for dac, _ in rig.profile.axes]
+    hold = per_axis(options.hold, len(names), "--hold") if options.hold else safe
+    start = [float(rig.first_scan.codes[feedback_index(rig)[j]]) for j in range(len(names))]
+    axes = [names.index(a) for a in options.axis] if options.axis else list(range(len(names)))
+    return Sweep(names, axes, hold, start, rig.iface.interval_s,
+                 [(dac.min_code, dac.max_code) for dac, _ in rig.profile.axes], settings)
+
+
+SPEC = ProcedureSpec("sweep", "stepped-sine frequency response and factored transfer-function fit",
+                     "Vernon ch. 5.2", SweepOptions, build, plays_motion=False, saves="bode")

@@ -10,14 +10,34 @@ from __future__ import annotations
 
 import io
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
+from bench.procedures.base import Attachment
 from drivers.errors import BadValue
 
 MEDIA_TYPE = "text/csv"
 """MIME type of the file, for the run-log attachment."""
+
+
+@dataclass(frozen=True)
+class TableOutput:
+    """How a tuning procedure's table becomes its output file: the axes' names and the header facts.
+
+    Attributes:
+        axes: the column names.
+        about: what produced it (procedure, motion, parameters, interval); the verdict is added.
+    """
+
+    axes: tuple[str, ...]
+    about: Mapping[str, Any] = field(default_factory=dict)
+
+    def render(self, table: np.ndarray, verdict: str) -> Attachment:
+        """The table as ``tuned-table.csv``."""
+        text = format_table(table, self.axes, {**self.about, "verdict": verdict})
+        return Attachment("tuned-table.csv", text.encode(), MEDIA_TYPE)
 
 
 def format_table(table: np.ndarray, axes: Sequence[str], about: Mapping[str, Any] | None = None) -> str:

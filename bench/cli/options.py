@@ -1,0 +1,70 @@
+"""Command-line options generated from settings declared with `bench.procedures.spec.setting`.
+
+Every `bench run NAME` option, and the connection options of `bench console` and `bench rig
+serve`, come from a Settings dataclass: the flag from the field name, the help from its
+`Setting` (with unit, range and default), the conversion and range check from
+`SettingField.parse`. Nothing here is per procedure.
+"""
+
+from __future__ import annotations
+
+import argparse
+from collections.abc import Callable, Iterable, Mapping
+from typing import Any
+
+from bench.procedures.spec import SettingError, SettingField, fields_of
+
+RIG_DEFAULT = argparse.SUPPRESS
+"""The argparse default of a setting with per-rig defaults: absent from the Namespace unless
+given, so the rig's default applies once the rig is known."""
+
+
+def _argument_type(field: SettingField) -> Callable[[str], Any]:
+    def convert(text: str) -> Any:
+        try:
+            return field.parse(text)
+        except SettingError as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from None
+
+    convert.__name__ = field.name  # argparse names the type in some messages
+    return convert
+
+
+def add_settings(parser: argparse.ArgumentParser, fields: Iterable[SettingField],
+                 defaults: Mapping[str, Any] | None = None) -> None:
+    """Add one option per field to ``parser``, under each field's group.
+
+    Args:
+        parser: the parser (or subparser) to add to.
+        fields: the settings (`bench.procedures.spec.fields_of`).
+        defaults: overrides of the fields' defaults (a procedure's `ProcedureSpec.run_defaults`).
+    """
+    groups: dict[str, Any] = {}
+    for field in fields:
+        if defaults and field.name in defaults:
+            field = SettingField(field.name, defaults[field.name], field.setting)
+        s = field.setting
+        group = groups.get(s.group)
+        if group is None:
+            group = groups[s.group] = parser.add_argument_group(s.group) if s.group else parser
+        kwargs: dict[str, Any] = {"dest": field.name, "help": field.describe().replace("%", "%%")}
+        if field.is_flag:
+            kwargs["action"] = argparse.BooleanOptionalAction if field.default else "store_true"
+            kwargs["default"] = field.default
+        else:
+            kwargs["type"] = _argument_type(field)
+            kwargs["default"] = RIG_DEFAULT if s.rig_defaults else (
+                list(field.default) if isinstance(field.default, list) else field.default)
+            if s.repeat:
+                kwargs["action"] = "append"
+            if s.metavar:
+                kwargs["metavar"] = s.metavar
+            elif s.choices:
+                kwargs["metavar"] = "{" + ",".join(map(str, s.choices)) + "}"
+        group.add_argument(field.flag, **kwargs)
+
+
+def settings_values(args: argparse.Namespace, settings: type) -> dict[str, Any]:
+    """The values of ``settings``' fields in a parsed Namespace (fields left to the rig's default are absent)."""
+    return {f.name: getattr(args, f.name) for f in fields_of(settings) if hasattr(args, f.name)}
+

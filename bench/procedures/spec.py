@@ -1,0 +1,298 @@
+"""A procedure declared once: `ProcedureSpec` and the `Setting` each of its options carries.
+
+A procedure module exports one ``SPEC``: its name, a one-line summary, the thesis section it
+follows, a Settings dataclass and the factory that builds the procedure for an open rig. Each
+field of the Settings dataclass is made with `setting`, which records its help, unit, range
+and per-rig defaults as field metadata (as pymeasure's ``Parameter`` does for an
+instrument's settings). ``bench run NAME`` (`bench.cli.options`) and the console's form
+(`tui.options`) are both generated from these fields, and both turn typed text into values
+with `SettingField.parse`, so a value means the same wherever it is typed.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from bench.procedures.base import Procedure
+    from bench.session import RigSession
+
+_METADATA_KEY = "bench.setting"
+SCOPES = ("procedure", "connection", "motion", "run")
+"""Where a setting belongs: the procedure's own; how the rig is reached (fixed while the
+console is connected); the motion played (the console's motion panel); the run itself."""
+
+
+class SettingError(ValueError):
+    """Text that is not a value of a setting; the message says what was expected (``"expected …"``)."""
+
+
+@dataclass(frozen=True)
+class Setting:
+    """What a Settings field declares beyond its name and default.
+
+    Attributes:
+        help: what it sets, in a phrase (no unit, range or default: those are added).
+        unit: the unit of its value (``"s"``, ``"Hz"``, ``"codes"``), or "".
+        min, max: inclusive bounds of a number (each number of a list), checked on parsing.
+        below: an exclusive upper bound, checked on parsing.
+        parse: text → value, raising `SettingError` (default: from the default's type).
+        choices: the values allowed.
+        repeat: the option may be given many times; the value is the list of them.
+        flag: the command-line option (default ``--`` + the field name with dashes).
+        group: heading of the option in ``--help`` and in the form.
+        metavar: the value's name in ``--help``.
+        default_text: says what a default of None means (``"the profile's"``).
+        rig_defaults: the default on a named rig profile, overriding the field's default.
+        scope: one of `SCOPES`.
+    """
+
+    help: str
+    unit: str = ""
+    min: float | None = None
+    max: float | None = None
+    below: float | None = None
+    parse: Callable[[str], Any] | None = None
+    choices: tuple[Any, ...] | None = None
+    repeat: bool = False
+    flag: str | None = None
+    group: str = ""
+    metavar: str | None = None
+    default_text: str | None = None
+    rig_defaults: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+    scope: str = "procedure"
+
+
+def setting(default: Any, help: str, **declared: Any) -> Any:
+    """A Settings dataclass field: ``gain: float = setting(0.5, "learning gain", min=0, max=1)``.
+
+    Args:
+        default: the value when nothing is given (a list is copied for every instance).
+        help: what it sets; ``declared`` are the other `Setting` attributes.
+    """
+    meta = {_METADATA_KEY: Setting(help, **declared)}
+    if isinstance(default, list):
+        return dataclasses.field(default_factory=lambda: list(default), metadata=meta)
+    return dataclasses.field(default=default, metadata=meta)
+
+
+@dataclass(frozen=True)
+class SettingField:
+    """One field of a Settings dataclass with its `Setting`: what a form row or an option is made of."""
+
+    name: str
+    default: Any
+    setting: Setting
+
+    @property
+    def flag(self) -> str:
+        """The command-line option (``"--max-cycles"``)."""
+        return self.setting.flag or "--" + self.name.replace("_", "-")
+
+    @property
+    def is_flag(self) -> bool:
+        """A yes/no setting (a checkbox, a ``store_true`` option)."""
+        return isinstance(self.default, bool)
+
+    @property
+    def takes_list(self) -> bool:
+        """The value is a list of several typed values (``repeat``), not one."""
+        return self.setting.repeat
+
+    def default_for(self, rig: str | None) -> Any:
+        """The default on the rig profile named ``rig`` (the field's own when it has no override)."""
+        return self.setting.rig_defaults.get(rig, self.default) if rig is not None else self.default
+
+    def describe(self) -> str:
+        """The help line: what it sets, the unit, the range and the default(s)."""
+        s = self.setting
+        text = s.help + (f", {s.unit}" if s.unit else "")
+        notes = [f"{sign} {bound:g}" for sign, bound in (("≥", s.min), ("≤", s.max), ("<", s.below))
+                 if bound is not None]
+        default = s.default_text if self.default is None else format_value(self.default)
+        if default and not self.is_flag:
+            notes.append(f"default {default}")
+            notes += [f"{rig}: {format_value(value)}" for rig, value in s.rig_defaults.items()]
+        return f"{text} ({'; '.join(notes)})" if notes else text
+
+    def parse(self, text: str) -> Any:
+        """One typed value (one item of a ``repeat`` setting), converted and range-checked.
+
+        Raises:
+            SettingError: saying what was expected (``"expected at least 1, got 0"``).
+        """
+        convert = self.setting.parse or _parser_for(self.default)
+        value = convert(text.strip())
+        if self.setting.choices is not None and value not in self.setting.choices:
+            raise SettingError(f"expected one of {', '.join(map(str, self.setting.choices))}, got {text!r}")
+        for number in value if isinstance(value, (list, tuple)) else [value]:
+            self._check_range(number)
+        return value
+
+    def _check_range(self, number: Any) -> None:
+        if not isinstance(number, (int, float)) or isinstance(number, bool):
+            return
+        s = self.setting
+        if s.min is not None and number < s.min:
+            raise SettingError(f"expected at least {s.min:g}, got {number:g}")
+        if s.max is not None and number > s.max:
+            raise SettingError(f"expected at most {s.max:g}, got {number:g}")
+        if s.below is not None and number >= s.below:
+            raise SettingError(f"expected less than {s.below:g}, got {number:g}")
+
+
+def format_value(value: Any) -> str:
+    """A value as it is typed: ``0.5``, ``1,2,3`` for a list-valued one, "" for None."""
+    if value is None:
+        return ""
+    if isinstance(value, (list, tuple)):
+        return ",".join(format_value(v) for v in value)
+    if isinstance(value, float):
+        short = f"{value:g}"
+        return short if float(short) == value or value != value else repr(value)  # exact: it is edited
+    return str(value)
+
+
+def fields_of(settings: type) -> list[SettingField]:
+    """Every field of a Settings dataclass, in declaration order (each must be made by `setting`)."""
+    out = []
+    for f in dataclasses.fields(settings):
+        declared = f.metadata.get(_METADATA_KEY)
+        if declared is None:
+            raise TypeError(f"{settings.__name__}.{f.name} is not declared with bench.procedures.spec.setting")
+        default = f.default_factory() if f.default_factory is not dataclasses.MISSING else f.default
+        out.append(SettingField(f.name, default, declared))
+    return out
+
+
+def make_settings(settings: type, values: Mapping[str, Any], rig: str | None = None,
+                  defaults: Mapping[str, Any] | None = None) -> Any:
+    """An instance of ``settings``: ``values`` given, the rest at ``defaults`` or the rig's defaults.
+
+    Args:
+        settings: a Settings dataclass.
+        values: the values the operator gave (names not fields of ``settings`` are ignored).
+        rig: the rig profile's name, for `Setting.rig_defaults`.
+        defaults: a procedure's overrides of the defaults (`ProcedureSpec.run_defaults`).
+    """
+    chosen = {}
+    for f in fields_of(settings):
+        if f.name in values:
+            chosen[f.name] = values[f.name]
+        elif defaults and f.name in defaults:
+            chosen[f.name] = defaults[f.name]
+        else:
+            chosen[f.name] = f.default_for(rig)
+    return settings(**chosen)
+
+
+# --- parsers of typed text ----------------------------------------------------------------------
+
+def whole(text: str) -> int:
+    """A whole number (``"12"``)."""
+    try:
+        return int(text)
+    except ValueError:
+        raise SettingError(f"expected a whole number, got {text!r}") from None
+
+
+def number(text: str) -> float:
+    """A number (``"0.5"``, ``"-inf"``)."""
+    try:
+        return float(text)
+    except ValueError:
+        raise SettingError(f"expected a number, got {text!r}") from None
+
+
+def numbers(text: str) -> list[float]:
+    """One number or a comma-separated list (one per axis)."""
+    try:
+        return [float(part) for part in text.split(",")]
+    except ValueError:
+        raise SettingError(f"expected a number or comma-separated numbers, got {text!r}") from None
+
+
+def whole_list(text: str) -> list[int]:
+    """``5``, ``1,2,3`` or a range ``1-6``."""
+    try:
+        if "-" in text.strip("-"):
+            low, high = text.split("-")
+            return list(range(int(low), int(high) + 1))
+        return [int(part) for part in text.split(",")]
+    except ValueError:
+        raise SettingError(f"expected N, N,M,… or N-M, got {text!r}") from None
+
+
+def text_value(text: str) -> str:
+    """Text as typed."""
+    return text
+
+
+def path(text: str) -> Path:
+    """A file path."""
+    if not text:
+        raise SettingError("expected a path")
+    return Path(text)
+
+
+def _parser_for(default: Any) -> Callable[[str], Any]:
+    if isinstance(default, bool):
+        raise TypeError("a yes/no setting is not parsed from text")
+    if isinstance(default, int):
+        return whole
+    if isinstance(default, float):
+        return number
+    if isinstance(default, Path):
+        return path
+    return text_value
+
+
+# --- the spec -----------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class ProcedureSpec:
+    """One entry of the catalogue: everything `bench run NAME` and the console know of a procedure.
+
+    Attributes:
+        name: ``bench run NAME``.
+        summary: one line saying what it does.
+        source: the thesis section it follows (``"Vernon ch. 6"``), or "".
+        settings: its Settings dataclass (every field made with `setting`).
+        build: ``build(settings, run, rig)`` → the procedure, for an open rig; raises
+            `BadValue` for settings the rig cannot take.
+        plays_motion: it plays a motion, so it takes ``--motion`` and ``--param`` (the others
+            make their own test signals).
+        run_defaults: its defaults of the common run settings (``{"interval": 0.015}``).
+        saves: the name of its setting holding a path its output (`HasOutput`) is written to
+            after every cycle, or None.
+        verdicts: each verdict word it can give → the criterion met on the data (None: not
+            stated yet).
+    """
+
+    name: str
+    summary: str
+    source: str
+    settings: type
+    build: Callable[[Any, Any, RigSession], Procedure]
+    plays_motion: bool = True
+    run_defaults: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+    saves: str | None = None
+    verdicts: Mapping[str, str] | None = None
+
+    @property
+    def help(self) -> str:
+        """The summary with its source: the line ``bench run --help`` and the form show."""
+        return f"{self.summary} ({self.source})" if self.source else self.summary
+
+    def fields(self) -> list[SettingField]:
+        """Its own settings, in declaration order."""
+        return fields_of(self.settings)
+
+    def make_settings(self, values: Mapping[str, Any], rig: str | None = None) -> Any:
+        """Its Settings from the values given (the rest at the defaults on ``rig``)."""
+        return make_settings(self.settings, values, rig)
+
