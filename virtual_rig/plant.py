@@ -12,7 +12,6 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from drivers.profile import RigProfile
 
 
 class Plant(Protocol):
@@ -40,8 +39,3 @@ class Plant(Protocol):
     def fault_counts(self) -> dict[str, int]:
         """How many times each plant-level fault has fired so far."""
 
-
-class PlantFactory(Protocol):
-    """A plant class: built from its profile and a seeded generator."""
-
-    def __call__(self, profile: RigProfile, rng: np.random.Generator) -> Plant: ...
