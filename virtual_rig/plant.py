@@ -13,7 +13,6 @@ from typing import Any, Protocol
 import numpy as np
 
 
-
 class Plant(Protocol):
     """Codes in, analogue inputs out, advanced in fixed sub-steps inside each interval."""
 
