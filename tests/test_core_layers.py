@@ -11,6 +11,9 @@ from __future__ import annotations
 
 import ast
 import graphlib
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -111,6 +114,17 @@ def test_a_run_on_another_transport_would_not_import_the_simulator():
     naming = {name for name, imported in import_graph(ROOT).items()
               if name.startswith("bench") and any(_under(i, "virtual_rig") for i in imported)}
     assert naming == {"bench.session", "bench.cli.rig"}
+
+
+@pytest.mark.crossprocess
+def test_bench_run_on_a_bus_with_no_node_never_loads_the_simulator(tmp_path, udp_url):
+    """A fresh interpreter runs `bench run` on a bus where nothing answers (exit 3): no virtual_rig."""
+    script = ("import sys\nfrom bench.cli import main\n"
+              f"code = main(['run', 'play', '--transport', {udp_url!r}, '--out', {str(tmp_path / 'x.mcap')!r}])\n"
+              "print(code, sorted(m for m in sys.modules if m.startswith('virtual_rig')))")
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, cwd=ROOT,
+                          env={**os.environ, "PYTHONPATH": str(ROOT)})
+    assert done.stdout.split() == ["3", "[]"], done.stderr
 
 
 def _plant(root: Path, files: dict[str, str]) -> Path:
