@@ -63,8 +63,8 @@ class OptionField:
     def default_text(self) -> str:
         """The default as the input shows it ("" for None)."""
         if self.many:
-            return " ".join(format_value(v) for v in self.default or ())
-        return format_value(self.default)
+            return " ".join(format_value(v, exact=True) for v in self.default or ())
+        return format_value(self.default, exact=True)
 
     @property
     def help(self) -> str:

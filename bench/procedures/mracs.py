@@ -212,13 +212,13 @@ class MracsOptions:
     f2: float = setting(_CONTROL.f2, "adaptation gain: proportional, state terms", group=_MRACS)
     f3: float = setting(_CONTROL.f3, "adaptation gain: integral, model-input term", group=_MRACS)
     f4: float = setting(_CONTROL.f4, "adaptation gain: proportional, model-input term", group=_MRACS)
-    velocity_filter: float = setting(_CONTROL.velocity_filter_s, "time constant of the velocity filter "
-                                     "(default: table 7.7's decay 0.25 per 15 ms tick)", unit="s",
+    velocity_filter: float = setting(_CONTROL.velocity_filter_s, "time constant of the velocity filter; the "
+                                     "default is table 7.7's decay 0.25 per 15 ms tick", unit="s",
                                      metavar="SECONDS", group=_MRACS)
     tuning: str = setting(_RUN.tuning, "tuned-segment law: eq. 7.63 or eqs. 7.48–7.52 sampled", choices=TUNINGS,
                           group=_MRACS)
-    lead_in: float = setting(_RUN.lead_in_s, "time at the start position before the motion (default: 50 ticks "
-                             "of 15 ms)", unit="s", group=_MRACS)
+    lead_in: float = setting(_RUN.lead_in_s, "time at the start position before the motion; the default is 50 "
+                             "ticks of 15 ms", unit="s", group=_MRACS)
     cycles: int = setting(_RUN.cycles, "motions to run", min=1, group=_MRACS)
 
 

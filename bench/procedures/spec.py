@@ -66,6 +66,10 @@ class Setting:
     rig_defaults: Mapping[str, Any] = dataclasses.field(default_factory=dict)
     scope: str = "procedure"
 
+    def __post_init__(self) -> None:
+        if self.scope not in SCOPES:
+            raise ValueError(f"setting scope {self.scope!r} is not one of {SCOPES}")
+
 
 def setting(default: Any, help: str, **declared: Any) -> Any:
     """A Settings dataclass field: ``gain: float = setting(0.5, "learning gain", min=0, max=1)``.
@@ -145,15 +149,19 @@ class SettingField:
             raise SettingError(f"expected less than {s.below:g}, got {number:g}")
 
 
-def format_value(value: Any) -> str:
-    """A value as it is typed: ``0.5``, ``1,2,3`` for a list-valued one, "" for None."""
+def format_value(value: Any, exact: bool = False) -> str:
+    """A value as it is typed: ``0.5``, ``1,2,3`` for a list-valued one, "" for None.
+
+    Floats are shown to 6 significant digits, or in full with ``exact`` (a form's text, which
+    must read back as the same value).
+    """
     if value is None:
         return ""
     if isinstance(value, (list, tuple)):
-        return ",".join(format_value(v) for v in value)
+        return ",".join(format_value(v, exact) for v in value)
     if isinstance(value, float):
         short = f"{value:g}"
-        return short if float(short) == value or value != value else repr(value)  # exact: it is edited
+        return repr(value) if exact and float(short) != value and value == value else short
     return str(value)
 
 
