@@ -17,6 +17,7 @@ import pytest
 import scipy.signal
 
 from bench.cli import main
+from bench.control import judge_clock, significant_length
 from bench.procedures.base import CycleData
 from bench.procedures.identify import Identify, IdentifySettings, clock_from_hold
 from bench.runner import Runner
@@ -124,6 +125,45 @@ def test_200_um_saturates_the_servo_valve():
     assert saturation["saturated"] and saturation["monitor_peak"] == pytest.approx(50.0, abs=0.5)
     assert saturation["monitor_at_limit_pct"] > 20.0
     assert result["dc_gain"] > 1.5  # rate-limited: the linear model mistakes a slow ramp for gain
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_the_clock_study_is_judged_from_the_correlation_as_groves_judged_fig_3_4(seed):
+    """30 Hz too slow, 300 Hz too fast, 100 Hz suitable, each sampled at twice its clock (Groves §3.4).
+
+    The ARX fit would rank them otherwise (30 Hz fits best): only the correlation tells.
+    """
+    judged = {}
+    for clock_hz in (30.0, 100.0, 300.0):
+        interval_s = round(1e6 / (2 * clock_hz)) * 1e-6
+        proc, result = run_identify(IdentifySettings(clock_hz=1 / interval_s / 2), interval_s, seed)
+        assert proc.hold == pytest.approx(2.0)
+        judged[clock_hz] = result
+    slow, best, fast = judged[30.0]["clock"], judged[100.0]["clock"], judged[300.0]["clock"]
+    assert [slow["verdict"], best["verdict"], fast["verdict"]] == ["too slow", "suitable", "too fast"]
+    # Over within a few samples at 30 Hz; at 300 Hz a longer response but a noisy tail.
+    assert slow["response_samples"] <= 4 < best["response_samples"] < fast["response_samples"]
+    assert fast["tail_pct"] > 3 * best["tail_pct"]
+    assert judged[30.0]["fit_pct"] > judged[100.0]["fit_pct"]
+    assert judged[30.0]["advice"][-1] == slow["reason"] and "too slow" in slow["reason"]
+    assert "too fast" in judged[300.0]["advice"][-1]
+    assert best["reason"] not in judged[100.0]["advice"]
+
+
+def test_clock_judgement_on_made_up_curves():
+    """The judgement alone: length counted around the peak, both conditions needed for each verdict."""
+    short = np.r_[0.2, 1.0, 0.5, 0.05, 0.2, 0.0]  # the 0.2 after the dip is noise, not response
+    assert significant_length(short) == 3
+    assert significant_length(np.zeros(5)) == 0
+    assert judge_clock(short, 0.1, hold=2, clock_hz=30, highest_hz=30).verdict == "too slow"
+    # As short, but a clock whose flat band covers the band of interest is not too slow.
+    assert judge_clock(short, 0.1, hold=2, clock_hz=200, highest_hz=30).verdict == "suitable"
+    long = np.exp(-np.arange(60) / 10.0)
+    assert judge_clock(long, 3.0, hold=2, clock_hz=300, highest_hz=30).verdict == "too fast"
+    assert judge_clock(long, None, hold=2, clock_hz=300, highest_hz=30).verdict == "too fast"
+    assert judge_clock(long, 1.0, hold=2, clock_hz=300, highest_hz=30).verdict == "suitable"
+    # A noisy tail at a clock near the band of interest is the amplitude's fault, not the clock's.
+    assert judge_clock(long, 3.0, hold=2, clock_hz=100, highest_hz=30).verdict == "suitable"
 
 
 def test_a_clock_that_does_not_divide_the_sample_rate_is_refused_or_shows_noisy_correlation():

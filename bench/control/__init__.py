@@ -9,7 +9,7 @@ Stable names (SPEC §13): :func:`prbs`, :func:`xcorr`, :class:`RLS`, :func:`arx_
 
 from .arx import (arx_fit, arx_predict, arx_regressors, arx_simulate, empirical_frequency_response, fit_percent,
                   frequency_response)
-from .correlation import impulse_response, whole_periods, xcorr
+from .correlation import ClockJudgement, impulse_response, judge_clock, significant_length, whole_periods, xcorr
 from .freqresp import (FactoredTF, SinePoint, SineStep, TfFit, fit_transfer_function, natural_frequency_hz,
                        sine_response, sine_wave, stepped_sine)
 from .identification import (ArxIdentification, Candidate, identify_arx, information_criterion, loss_function,
@@ -26,14 +26,14 @@ from .rls import RLS, ArxRegressor
 from .selftuner import Event, PerformanceMonitor, Restart, SelfTuner, SelfTunerConfig, Tick
 
 __all__ = [
-    "FactoredTF", "Mracs", "MracsSettings", "SinePoint", "SineStep", "TfFit", "compensator", "fit_transfer_function",
+    "ClockJudgement", "FactoredTF", "Mracs", "MracsSettings", "SinePoint", "SineStep", "TfFit", "compensator", "fit_transfer_function",
     "follower_gains", "lyapunov_p", "natural_frequency_hz", "reference_model", "second_order_plant",
     "sine_response", "sine_wave", "stepped_sine",
     "FEEDBACK_TAP", "RLS", "ArxIdentification", "ArxRegressor", "Candidate", "Event", "PerformanceMonitor", "PrbsTest",
     "Reference", "Restart",
     "SelfTuner", "SelfTunerConfig", "StepFigures", "Synthesis", "Tick", "arx_fit", "arx_predict", "arx_regressors", "arx_simulate",
     "closed_loop_poles", "closed_loop_polynomial", "desired_poles", "empirical_frequency_response",
-    "fit_percent", "frequency_response", "identify_arx", "impulse_response", "information_criterion",
+    "fit_percent", "frequency_response", "identify_arx", "impulse_response", "information_criterion", "judge_clock",
     "kucera", "loss_function", "pole_placement", "prbs", "prbs_sampled", "reference_waveform", "select_order",
-    "simulated_fit", "step_figures", "synthesise", "whole_periods", "xcorr",
+    "significant_length", "simulated_fit", "step_figures", "synthesise", "whole_periods", "xcorr",
 ]

@@ -26,8 +26,8 @@ from typing import Any
 
 import numpy as np
 
-from bench.control import (ArxIdentification, PrbsTest, arx_simulate, identify_arx, impulse_response, prbs_sampled,
-                           xcorr)
+from bench.control import (ArxIdentification, PrbsTest, arx_simulate, identify_arx, impulse_response, judge_clock,
+                           prbs_sampled, xcorr)
 from bench.control.identification import CRITERIA
 from bench.procedures.base import CycleData, CyclePlan
 from drivers.errors import BadValue
@@ -344,17 +344,21 @@ class Identify:
         den = 1.0 + a.sum()
         model_gain = np.maximum(np.abs(model.model_response), 1e-300)
         freq_error = np.abs(model.data_response - model.model_response) / model_gain
+        correlation = self._correlation(u, y)
+        # Groves judged the clock from the correlation (fig. 3.4), not from the fit.
+        clock = judge_clock(impulse, correlation["correlation_tail_pct"], self.hold, s.clock_hz, s.max_hz)
         figures: dict[str, Any] = {
             **model.summary(),
             "selection": s.select,
             "candidates": search.summary()["candidates"],
             "dc_gain": float(b.sum() / den) if den != 0 else None,
             "sample_hz": self.sample_hz, "clock_hz": s.clock_hz, "hold": self.hold, "amplitude": s.amplitude,
-            "advice": list(self.advice),
+            "advice": list(self.advice) + ([clock.reason] if clock.verdict != "suitable" else []),
+            "clock": clock.summary(),
             "u_mean": float(est.u.mean()), "y_mean": float(est.y.mean()),
             "impulse_response": impulse.tolist(), "impulse_model": impulse_model.tolist(),
             "impulse_mismatch_pct": float(mismatch),
-            **self._correlation(u, y),
+            **correlation,
             "frequency_response": {
                 "hz": model.freqs_hz.tolist(),
                 "data_gain": np.abs(model.data_response).tolist(),
