@@ -5,12 +5,14 @@ from __future__ import annotations
 import json
 import math
 
+import numpy as np
 import pytest
 
 from bench.cli import main
 from bench.control.mracs import MracsSettings, second_order_plant
 from bench.motion import load_motion
 from bench.procedures.mracs import MracsRun, MracsRunSettings
+from bench.procedures.play import Play
 from bench.runner import Runner
 from bench.session import open_rig
 from drivers.errors import BadValue
@@ -74,3 +76,58 @@ def test_procedure_checks_its_axes():
         MracsRun(sampled, DEMO_PLANTS[:1], MracsSettings(), MracsRunSettings(), [0, 1], [(0, 4095)] * 2)
     with pytest.raises(BadValue, match="MRACS interval"):
         MracsRun(sampled, DEMO_PLANTS, MracsSettings(interval_s=0.01), MracsRunSettings(), [0, 1], [(0, 4095)] * 2)
+
+
+# The robot's axes as `bench run sweep --fit 0,1,0,0 --fmax 8` measured them (docs/mracs.md), with
+# the vertical's damping taken as 0.7 instead of the fit's 1.46: the follower then feeds back a
+# third of the velocity, and the loop no longer diverges at 25 ms.
+ROBOT_PLANTS = [second_order_plant(2 * math.pi * 6.46, 1.02, 0.97), second_order_plant(2 * math.pi * 11.47, 0.7, 1.01),
+                second_order_plant(2 * math.pi * 6.54, 1.22, 1.02)]
+
+
+def _run_robot(rise: float, interval_s: float, controller: bool = True) -> MracsRun:
+    """Vernon's ch. 7.4.4 motion (table 7.7) through `mracs` on the robot rig, seed 0."""
+    with open_rig("robot", seed=0, interval_s=interval_s) as rig:
+        sampled = load_motion("vernon-7.4", {"rise": rise}).sample(interval_s, rig.profile)
+        names = [a.name if a else None for a in rig.iface.channels]
+        feedback = [names.index(adc.name) for _, adc in rig.profile.axes]
+        limits = [(dac.min_code, dac.max_code) for dac, _ in rig.profile.axes]
+        proc = MracsRun(sampled, ROBOT_PLANTS, MracsSettings(interval_s=interval_s),
+                        MracsRunSettings(controller=controller), feedback, limits)
+        assert Runner(rig, proc).run()["verdict"] == "ok"
+    return proc
+
+
+def _play_robot(rise: float, interval_s: float) -> dict:
+    with open_rig("robot", seed=0, interval_s=interval_s) as rig:
+        sampled = load_motion("vernon-7.4", {"rise": rise}).sample(interval_s, rig.profile)
+        return Runner(rig, Play(sampled.codes, 1)).run()
+
+
+@pytest.mark.parametrize("rise, vernon", [(1.68, 92.0), (1.2, 164.0)])
+def test_mracs_with_the_controller_off_is_plays_untuned_baseline(rise, vernon):
+    """One baseline: `mracs` without its controller sends `play`'s table; at equal times (Vernon's
+    convention) its untuned fall is within 15 % of Vernon's 92 / 164 units on the worst axis.
+    `play` compares command row i with the reading one interval later, so it reads the same
+    response one interval of motion lower."""
+    off = _run_robot(rise, 0.015, controller=False)
+    played = _play_robot(rise, 0.015)
+    (_, trace), _ = off.messages()
+    command, response = np.array(trace["command"]).T, np.array(trace["response"]).T
+    np.testing.assert_array_equal(command, off.sampled.codes)
+    # play's convention on mracs's record: the same figure as play's own run, within noise.
+    np.testing.assert_allclose(np.abs(command - response).max(axis=0), played["peak_error"], atol=2.0)
+    worst = max(off.last["untuned_peak_error"])
+    assert abs(worst / vernon - 1.0) < 0.15
+    # The difference of the two conventions is one interval of the fall's peak velocity.
+    swing = off.sampled.codes[:, 0].astype(float)
+    step = np.abs(np.diff(swing)).max()
+    fall = off.last["untuned_peak_error"][0] - np.abs(command - response)[len(swing) // 2:, 0].max()
+    assert fall == pytest.approx(step, abs=3.0)
+
+
+def test_mracs_tuned_error_hardly_depends_on_the_interval_from_15_to_25_ms():
+    """Vernon's figs. 7.17–7.19 (1.68 s): 15, 20 and 25 ms make little difference to the tuned rise."""
+    tuned = {dt: max(_run_robot(1.68, dt).last["tuned_peak_error"]) for dt in (0.015, 0.02, 0.025)}
+    assert all(peak < 22.0 for peak in tuned.values())  # Vernon: about 21 units; no oscillation
+    assert max(tuned.values()) < 1.35 * min(tuned.values())

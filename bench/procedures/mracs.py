@@ -42,11 +42,14 @@ class MracsRunSettings:
         cycles: motions to run (the controller starts afresh each cycle).
         tuning: ``"discrete"`` (eq. 7.63) or ``"continuous"`` (eqs. 7.48–7.52 at the samples).
         lead_in_s: time at the start position before the motion, s (table 7.7: 50 × 15 ms).
+        controller: False sends the motion's own codes, as `play` does, with no MRACS: the
+            untuned baseline of the same motion, interval and error convention.
     """
 
     cycles: int = 1
     tuning: str = "discrete"
     lead_in_s: float = 0.75
+    controller: bool = True
 
 
 def model_input(sampled: SampledMotion, a1: float, a2: float, tuning: str) -> np.ndarray:
@@ -97,6 +100,7 @@ class MracsRun:
         start = sampled.position[0]
         self._u_m = np.vstack([np.tile(start, (self.lead_in, 1)), self.u_m])
         self._desired = np.vstack([np.tile(start, (self.lead_in, 1)), sampled.position])
+        self._table = np.vstack([np.tile(sampled.codes[0], (self.lead_in, 1)), sampled.codes]).astype(np.int64)
         self._feedback = np.asarray(feedback, dtype=int)
         self._lo, self._hi = (np.array(v, dtype=np.int64) for v in zip(*limits))
         self._model = np.zeros_like(self._u_m)
@@ -109,6 +113,8 @@ class MracsRun:
         return CyclePlan(ticks=len(self._u_m), control=self._control)
 
     def _control(self, i: int, scan: Scan) -> np.ndarray:
+        if not self.run.controller:
+            return self._table[i]
         position = scan.codes[self._feedback].astype(float)
         if i == 0:
             self.controller.reset(position)
@@ -170,7 +176,8 @@ class MracsRun:
 
     def result(self) -> dict[str, Any]:
         """The last cycle's errors and the sample interval; ``ok`` once every cycle ran."""
-        return {"verdict": "ok" if self.done else "incomplete", "tuning": self.run.tuning, **self.last}
+        return {"verdict": "ok" if self.done else "incomplete", "tuning": self.run.tuning,
+                "controller": self.run.controller, **self.last}
 
 
 def _peak(error: np.ndarray, mask: np.ndarray) -> list[float] | None:
