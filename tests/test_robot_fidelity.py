@@ -171,6 +171,20 @@ def test_r1_vertical_axis_near_13_hz_in_the_low_period_ratio_configuration():
     assert 11.0 <= freqs[1] <= 16.0
 
 
+def error_dominant_hz(rise: float = 0.5, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """Table 6.26 motion: the dominant frequency (Hz, above 1 Hz) of each axis's error from the
+    start of the rise over 2.5 s, and the peak of its 10–16 Hz band (Hann window)."""
+    table = motion("vernon-6.26", rise)
+    y, _ = play(table, seed=seed)
+    rows = span("vernon-6.26", rise, "rise")
+    error = (table - y)[rows.start:rows.start + 250]
+    error = error - error.mean(axis=0)
+    spectrum = np.abs(np.fft.rfft(error * np.hanning(len(error))[:, None], n=4096, axis=0))
+    hz = np.fft.rfftfreq(4096, 0.01)
+    above, band = hz >= 1.0, (hz >= 10.0) & (hz <= 16.0)
+    return hz[above][spectrum[above].argmax(axis=0)], hz[band][spectrum[band].argmax(axis=0)]
+
+
 # --- R2: static error and repeatability ---------------------------------------------------------
 
 def test_r2_static_errors_under_10_codes_and_repeatability_much_better():
@@ -255,9 +269,9 @@ def rms(x: np.ndarray) -> np.ndarray:
     return np.sqrt((x**2).mean(axis=0))
 
 
-def rise_oscillation(rise: float, payload: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+def rise_oscillation(rise: float, payload: float = 0.0, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
     """Band RMS during the table 8.11 rise and over the 0.6 s after it ends, per axis."""
-    y, _ = play(motion("vernon-8.11", rise), payload)
+    y, _ = play(motion("vernon-8.11", rise), payload, seed)
     rows = span("vernon-8.11", rise, "rise")
     band = band_pass(y[:rows.stop + 100])
     return rms(band[rows]), rms(band[rows.stop:rows.stop + 60])
