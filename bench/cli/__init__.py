@@ -24,6 +24,7 @@ _GROUPS = {
     "perf": ("bench.cli.perf", "measure round-trip, lockstep, stream and realtime figures"),
     "motion": ("bench.cli.motion", "inspect motions, check them against a rig, plot, study laws"),
     "logs": ("logs.cli", "inspect, export, plot, verify and recover run logs"),
+    "campaign": ("bench.cli.campaign", "run a parameter study (grid × seeds) on a Dask cluster"),
     "console": ("bench.cli.console", "open the operator console (the default command)"),
 }
 
