@@ -104,7 +104,7 @@ def test_a_finished_campaign_runs_nothing_again(finished, capsys):
     assert {p: p.stat().st_mtime_ns for p in (folder / "logs").iterdir()} == logs
 
 
-def test_a_run_whose_log_is_gone_or_damaged_is_done_again(finished, tmp_path, capsys):
+def test_a_run_whose_log_is_gone_or_damaged_or_redone_runs_again(finished, tmp_path, capsys):
     toml, folder, _ = finished
     copy = tmp_path / "out"
     copy.mkdir()
@@ -115,10 +115,13 @@ def test_a_run_whose_log_is_gone_or_damaged_is_done_again(finished, tmp_path, ca
         (copy / "logs" / log.name).write_bytes(log.read_bytes())
     damaged = copy / "logs" / logs[2].name
     damaged.write_bytes(damaged.read_bytes()[:-100])  # a torn file: its footer is gone
+    records = load_records(folder)
+    again = {p.name for p in logs[:3]} | {Path(r["log"]).name for r in records.values() if r["verdict"] == "fault"}
     capsys.readouterr()
-    code = main(["campaign", str(toml), "--out", str(copy), "--workers", "1", "--json"])
+    code = main(["campaign", str(toml), "--out", str(copy), "--workers", "1", "--redo", "fault", "--json"])
     summary = json.loads(capsys.readouterr().out)
-    assert code == 1 and summary["ran"] == 3 and summary["skipped"] == 5
+    assert 3 < len(again) < 8
+    assert code == 1 and summary["ran"] == len(again) and summary["skipped"] == 8 - len(again)
     assert all(verify(str(p))["ok"] for p in (copy / "logs").iterdir())
     assert not list((copy / "logs").glob("*.partial"))
 

@@ -20,6 +20,7 @@ whose log verifies.
 from __future__ import annotations
 
 import contextlib
+import gc
 import io
 import json
 import logging
@@ -29,7 +30,7 @@ import sys
 import tempfile
 import threading
 import time
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TextIO
@@ -62,14 +63,13 @@ def execute_run(argv: list[str], log_name: str) -> dict[str, Any]:
         Never raises for a run that fails: the failure is in the returned record.
     """
     from bench.cli import main
-    from logs.verify import verify
 
     with _RUN_LOCK, tempfile.TemporaryDirectory(prefix="campaign-", dir=_scratch_folder()) as scratch:
         log = Path(scratch) / log_name
         for attempt in range(1, _RIG_FAILURE_ATTEMPTS + 1):
             log.unlink(missing_ok=True)
             stdout, stderr = io.StringIO(), io.StringIO()
-            with contextlib.redirect_stdout(stdout), contextlib.redirect_stderr(stderr):
+            with contextlib.redirect_stdout(stdout), contextlib.redirect_stderr(stderr), _worker_heap_frozen():
                 try:
                     code: int | None = main([*argv, "--out", str(log), "--json", "--quiet"])
                 except SystemExit as exc:  # argparse refused the argv (validated before, so rare)
@@ -83,12 +83,40 @@ def execute_run(argv: list[str], log_name: str) -> dict[str, Any]:
         report = json.loads(lines[-1]) if lines else None
         log_bytes, problems = None, []
         if log.exists():
-            checked = verify(str(log))
-            problems = [p["problem"] for p in checked["problems"]]
+            problems = _log_problems(log)
             log_bytes = log.read_bytes()
     return {"exit_code": code, "report": report, "stderr": stderr.getvalue().splitlines()[-5:],
             "log_bytes": log_bytes, "log_problems": problems, "attempts": attempt,
             "worker": f"{socket.gethostname()}:{os.getpid()}"}
+
+
+@contextlib.contextmanager
+def _worker_heap_frozen() -> Iterator[None]:
+    """Keep the worker's own objects out of the garbage collector's passes for the length of a run.
+
+    A Dask worker holds half again as many objects as a bare ``bench run`` (distributed,
+    tornado, …) and a lockstep run's embedded node shares the interpreter lock with the bench:
+    a full collection over all of them stopped the node for longer than the bench's 0.45 s
+    heartbeat watchdog on a loaded host (``node 1 lost``), where ``bench run`` did not. Frozen,
+    a collection during the run walks only what the run made, as in ``bench run``.
+    """
+    gc.collect()
+    gc.freeze()
+    try:
+        yield
+    finally:
+        gc.unfreeze()  # what the worker let go of during the run is collected again from now on
+
+
+def _log_problems(log: Path) -> list[str]:
+    """What ``logs.verify`` finds wrong with a log ([] when it verifies)."""
+    from drivers.errors import BadValue
+    from logs.verify import verify
+
+    try:
+        return [p["problem"] for p in verify(str(log))["problems"]]
+    except BadValue as exc:  # empty, or not MCAP at all
+        return [str(exc)]
 
 
 def _scratch_folder() -> str | None:
@@ -127,24 +155,28 @@ def load_records(folder: Path) -> dict[str, dict[str, Any]]:
     return records
 
 
-def finished_runs(campaign: Campaign, folder: Path) -> dict[str, dict[str, Any]]:
-    """Recorded runs of ``campaign`` whose log is in the folder and verifies (a run with no log is done again)."""
-    from logs.verify import verify
+def finished_runs(campaign: Campaign, folder: Path, redo: Iterable[str] = ()) -> dict[str, dict[str, Any]]:
+    """Recorded runs of ``campaign`` whose log is in the folder and verifies (a run with no log is done again).
 
+    Args:
+        redo: verdicts whose runs count as not finished (``fault``: runs spoiled by a host so
+            loaded that the embedded node's wall-clock heartbeat missed the bench's watchdog).
+    """
     recorded = load_records(folder)
+    redo = set(redo)
     done = {}
     for run in campaign.runs:
         record = recorded.get(run.run_id)
-        if record is None or not record.get("log"):
+        if record is None or not record.get("log") or record["verdict"] in redo:
             continue
         log = folder / record["log"]
-        if log.exists() and verify(str(log))["ok"]:
+        if log.exists() and not _log_problems(log):
             done[run.run_id] = record
     return done
 
 
 def run_campaign(campaign: Campaign, folder: Path, workers: int | None = None, scheduler: str | None = None,
-                 progress: TextIO | None = sys.stderr) -> Outcome:
+                 redo: Iterable[str] = (), progress: TextIO | None = sys.stderr) -> Outcome:
     """Run every run of ``campaign`` not already finished in ``folder``; return one record per run.
 
     Args:
@@ -153,21 +185,22 @@ def run_campaign(campaign: Campaign, folder: Path, workers: int | None = None, s
         workers: worker processes of the local cluster (default: one per core); ignored
             with ``scheduler``.
         scheduler: ``tcp://HOST:PORT`` of an existing Dask scheduler, instead of a local cluster.
+        redo: verdicts whose recorded runs are done again (see :func:`finished_runs`).
         progress: where the progress lines go (None: nowhere).
 
     Raises:
         ClusterError: the scheduler cannot be reached, or the local cluster cannot start.
     """
     started = time.monotonic()
-    (folder / LOGS).mkdir(parents=True, exist_ok=True)
-    for stale in (folder / LOGS).glob(f"*{PARTIAL}"):  # a client killed while writing a log
-        stale.unlink()
-    done = finished_runs(campaign, folder)
+    done = finished_runs(campaign, folder, redo)
     todo = [run for run in campaign.runs if run.run_id not in done]
     report = _Progress(len(campaign.runs), len(done), len(todo), progress)
     used_workers = 0
     if todo:
-        with _client(workers, scheduler) as client:
+        with _client(workers, scheduler) as client:  # first, so an unreachable cluster leaves no folder
+            (folder / LOGS).mkdir(parents=True, exist_ok=True)
+            for stale in (folder / LOGS).glob(f"*{PARTIAL}"):  # a client killed while writing a log
+                stale.unlink()
             used_workers = len(client.scheduler_info()["workers"])
             report.start(used_workers, scheduler)
             for record in _results(client, todo, folder):
@@ -194,9 +227,12 @@ def _client(workers: int | None, scheduler: str | None) -> Iterable[Any]:
         return
     n = workers or os.cpu_count() or 1
     try:
-        # Loopback only, no dashboard: a laptop's campaign opens no port to the network.
+        # Loopback only, no dashboard: a laptop's campaign opens no port to the network. The
+        # scheduler's small HTTP server (health, metrics) still starts: on 127.0.0.1 and any free
+        # port, not on 8787, which another user's dashboard may hold.
         cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
-                               dashboard_address=None, silence_logs=logging.ERROR)
+                               dashboard_address=None, scheduler_kwargs={"dashboard_address": "127.0.0.1:0"},
+                               silence_logs=logging.ERROR)
     except (OSError, TimeoutError) as exc:
         raise ClusterError(f"the local Dask cluster did not start ({exc})") from None
     with cluster, Client(cluster) as client:

@@ -147,9 +147,9 @@ def load(path: str | Path) -> Campaign:
     procedure = run.get("procedure")
     if not isinstance(procedure, str) or not procedure:
         raise BadValue(f"{where} [run] procedure", procedure, "a procedure name, e.g. \"identify\"")
-    base = dict(run.get("options", {}))
     if not isinstance(run.get("options", {}), dict):
         raise BadValue(f"{where} [run] options", run["options"], "a table of option = value")
+    base = dict(run.get("options", {}))
     if "rig" in run:
         base["rig"] = run["rig"]
     if procedure == "identify" and base.get("method") == "sine-sweep":

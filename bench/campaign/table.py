@@ -161,8 +161,8 @@ def plot_summary(campaign: Campaign, table: list[dict[str, Any]], path: Path) ->
                 ax.plot([x] * len(values), values, ".", color=line.get_color(), alpha=0.4)
         if numeric and min(xs) > 0 and max(xs) / min(xs) >= 10:
             ax.set_xscale("log")
-        if not numeric:
-            ax.set_xticks(xs, [_label(r) for r in p["row_values"]])
+            ax.minorticks_off()
+        ax.set_xticks(xs, [_label(r) for r in p["row_values"]])  # the grid's own values
         ax.set_xlabel(spec.rows)
         ax.set_ylabel(figure)
         ax.grid(True, alpha=0.3)

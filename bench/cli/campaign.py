@@ -5,7 +5,8 @@ shipped studies in bench/campaigns/). Every run is checked by the `bench run` pa
 any starts. The runs go to a local Dask cluster (one worker process per core, loopback only)
 or, with --scheduler, to an existing one. The campaign's folder holds each run's MCAP log,
 runs.jsonl (every run's record and full JSON result), results.csv (one flat row per run),
-summary.txt and summary.png. Run it again and only runs without a verified log are done.
+summary.txt and summary.png. Run it again and only runs without a verified log are done
+(and, with --redo VERDICT, the runs that ended with that verdict).
 
 Exit codes: 0 every run passed its verdict, 1 all ran but some did not pass, 2 bad input,
 3 the Dask cluster could not be reached or started, 130 interrupted (finished runs are kept).
@@ -32,6 +33,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="worker processes of the local cluster (default: one per core)")
     p.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT",
                    help="send the runs to this existing Dask scheduler instead of a local cluster")
+    p.add_argument("--redo", action="append", default=[], metavar="VERDICT",
+                   help="run again the recorded runs with this verdict, e.g. fault (repeatable)")
     p.add_argument("--json", action="store_true", help="print one JSON summary object on stdout at the end")
     p.set_defaults(func=execute)
 
@@ -56,7 +59,8 @@ def execute(args: argparse.Namespace) -> int:
     campaign = spec.load(path)  # raises BadValue (exit 2) before any folder or run exists
     folder = args.out or Path("runs") / f"campaign-{campaign.name}"
     try:
-        outcome = engine.run_campaign(campaign, folder, workers=args.workers, scheduler=args.scheduler)
+        outcome = engine.run_campaign(campaign, folder, workers=args.workers, scheduler=args.scheduler,
+                                       redo=args.redo)
     except engine.ClusterError as exc:
         print(f"bench: cluster error: {exc}", file=sys.stderr)
         return 3
