@@ -44,6 +44,7 @@ PARTIAL = ".partial"
 # machine a lockstep node can miss its first answer, so the run is tried again, this often.
 _RIG_FAILURE_ATTEMPTS = 3
 _RUN_LOCK = threading.Lock()
+_WORKER_WAIT_S = 30.0
 
 
 class ClusterError(Exception):
@@ -214,7 +215,7 @@ def run_campaign(campaign: Campaign, folder: Path, workers: int | None = None, s
 
 
 @contextlib.contextmanager
-def _client(workers: int | None, scheduler: str | None) -> Iterable[Any]:
+def _client(workers: int | None, scheduler: str | None) -> Iterator[Any]:
     from distributed import Client, LocalCluster
 
     if scheduler is not None:
@@ -223,6 +224,11 @@ def _client(workers: int | None, scheduler: str | None) -> Iterable[Any]:
         except (OSError, TimeoutError) as exc:
             raise ClusterError(f"no Dask scheduler at {scheduler} ({exc})") from None
         with client:
+            try:  # a scheduler with no worker would take the runs and never run them
+                client.wait_for_workers(1, timeout=_WORKER_WAIT_S)
+            except TimeoutError:
+                raise ClusterError(f"the Dask scheduler at {scheduler} has no worker "
+                                   f"(none joined in {_WORKER_WAIT_S:.0f} s)") from None
             yield client
         return
     n = workers or os.cpu_count() or 1

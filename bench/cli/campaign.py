@@ -30,7 +30,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("file", type=Path, metavar="FILE.toml", help="the campaign file (or a shipped campaign's name)")
     p.add_argument("--out", type=Path, default=None, help="the campaign's folder (default runs/campaign-<name>)")
     p.add_argument("--workers", type=whole_number, default=None,
-                   help="worker processes of the local cluster (default: one per core)")
+                   help="worker processes of the local cluster (default: one per core; not with --scheduler)")
     p.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT",
                    help="send the runs to this existing Dask scheduler instead of a local cluster")
     p.add_argument("--redo", action="append", default=[], metavar="VERDICT",
