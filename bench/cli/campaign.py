@@ -20,16 +20,16 @@ import shutil
 import sys
 from pathlib import Path
 
+from bench.procedures.spec import SettingError, whole
+
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     """Register ``bench campaign``."""
-    from bench.cli.run import whole_number
-
     p = sub.add_parser("campaign", help="run a parameter study (grid × seeds) on a Dask cluster",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("file", type=Path, metavar="FILE.toml", help="the campaign file (or a shipped campaign's name)")
     p.add_argument("--out", type=Path, default=None, help="the campaign's folder (default runs/campaign-<name>)")
-    p.add_argument("--workers", type=whole_number, default=None,
+    p.add_argument("--workers", type=_worker_count, default=None,
                    help="worker processes of the local cluster (default: one per core; not with --scheduler)")
     p.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT",
                    help="send the runs to this existing Dask scheduler instead of a local cluster")
@@ -37,6 +37,17 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="run again the recorded runs with this verdict, e.g. fault (repeatable)")
     p.add_argument("--json", action="store_true", help="print one JSON summary object on stdout at the end")
     p.set_defaults(func=execute)
+
+
+def _worker_count(text: str) -> int:
+    """argparse type of ``--workers``: a whole number ≥ 1."""
+    try:
+        count = whole(text)
+    except SettingError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    if count < 1:
+        raise argparse.ArgumentTypeError(f"expected at least 1, got {count}")
+    return count
 
 
 def shipped(name: str) -> Path | None:
