@@ -100,3 +100,15 @@ def test_list_names_the_shipped_motions(capsys: pytest.CaptureFixture[str]) -> N
     out = capsys.readouterr().out
     for name in ("vernon-6.14", "vernon-6.26", "vernon-7.22", "vernon-5.14", "vernon-8.11", "mill-square", "demo"):
         assert name in out
+
+
+def test_list_json_gives_each_shipped_motion_its_units_and_duration(capsys: pytest.CaptureFixture[str]) -> None:
+    from bench.motion import load_motion, shipped_motions
+
+    assert main(["motion", "list", "--json"]) == 0
+    rows = json.loads(capsys.readouterr().out)
+    assert [row["name"] for row in rows] == list(shipped_motions())
+    for row in rows:
+        motion = load_motion(row["name"])
+        assert (row["units"], row["duration_s"], row["description"]) == (motion.units, motion.duration_s,
+                                                                          motion.description)

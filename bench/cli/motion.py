@@ -46,6 +46,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     motion_args(plot, png_required=True)
     plot.set_defaults(func=_plot)
     lister = sub.add_parser("list", help="the shipped motions")
+    lister.add_argument("--json", action="store_true", help="machine-readable output")
     lister.set_defaults(func=_list)
     study = sub.add_parser("study", help="Vernon ch. 5.5.3: peak error of sampled laws on an undamped mass-spring")
     study.add_argument("--period-max", type=float, default=10.0, metavar="P", help="largest period ratio T/Tn (10)")
@@ -215,8 +216,12 @@ def _write_plot(motion: Any, sampled: Any, out: str) -> None:
 def _list(args: argparse.Namespace) -> int:
     from bench.motion import load_motion, shipped_motions
 
-    for name in shipped_motions():
-        motion = load_motion(name)
+    motions = {name: load_motion(name) for name in shipped_motions()}
+    if args.json:
+        print(json.dumps([{"name": name, "units": m.units, "duration_s": m.duration_s, "description": m.description}
+                          for name, m in motions.items()]))
+        return 0
+    for name, motion in motions.items():
         print(f"{name:<14}{motion.units:<7}{motion.duration_s:>7.2f} s  {motion.description}")
     return 0
 
