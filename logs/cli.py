@@ -1,14 +1,17 @@
 """``bench logs info|cycles|show|export|plot|compare|verify|recover`` (SPEC §8, §10).
 
 Every command reads run logs only and takes ``--json`` for one JSON document on stdout.
-Exit codes: 0 success; 1 ``verify`` found problems; 2 bad input (raised as
-:class:`drivers.errors.BadValue` and printed by ``bench.cli.main``).
+Exit codes: 0 success; 1 ``verify`` found problems, ``recover`` could not keep everything,
+or ``info``/``cycles`` read a damaged file (what they show is what could be read, and
+stderr says what could not); 2 bad input (raised as :class:`drivers.errors.BadValue` and
+printed by ``bench.cli.main``).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import sys
 from typing import Any
 
 _HELP = {
@@ -77,10 +80,10 @@ def _info(args: argparse.Namespace) -> int:
 
     with RunReader(args.FILE) as reader:
         doc = info(reader)
-    lines = [
-        f"{doc['path']}  ({doc['size_bytes']} bytes, {'finished' if doc['finished'] else 'UNFINISHED'})",
-    ]
-    if not doc["finished"]:
+    state = "DAMAGED" if doc["damage"] else "finished" if doc["finished"] else "UNFINISHED"
+    lines = [f"{doc['path']}  ({doc['size_bytes']} bytes, {state})"]
+    lines += [f"  damaged: {text}" for text in doc["damage"]]
+    if not doc["finished"] and not doc["damage"]:
         lines.append(f"  unfinished: {doc['unfinished_reason']}")
     lines.append(f"  start {doc['start']}, duration {doc['duration_s']:.3f} s, {doc['messages']} messages")
     for key, value in doc["run"].items():
@@ -95,15 +98,27 @@ def _info(args: argparse.Namespace) -> int:
         name, media, size = attachment["name"], attachment["media_type"], attachment["size_bytes"]
         lines.append(f"  attachment {name} ({media}, {size} bytes)")
     _emit(args, doc, "\n".join(lines))
-    return 0
+    return 1 if doc["damage"] else 0
+
+
+def _damaged(path: str, found: list[str]) -> int:
+    """Say on stderr that a log is damaged (what was shown is what could be read): exit 1."""
+    if not found:
+        return 0
+    print(f"bench: {path} is damaged; shown is what could be read (`bench logs recover` keeps every intact cycle):",
+          file=sys.stderr)
+    for text in found:
+        print(f"  {text}", file=sys.stderr)
+    return 1
 
 
 def _cycles(args: argparse.Namespace) -> int:
-    from logs.inspect import cycles
+    from logs.inspect import cycles, damage
     from logs.reader import RunReader
 
     with RunReader(args.FILE) as reader:
         rows = cycles(reader)
+        found = damage(reader)
     fixed = ["cycle", "ticks", "verdict", "peak_error", "mean_error", "faults"]
     lines = ["  ".join(f"{name:<12}" for name in fixed) + "  other"]
     for row in rows:
@@ -113,9 +128,9 @@ def _cycles(args: argparse.Namespace) -> int:
             shown["faults"] = f"{len(row['faults'])} fault(s)"
         lines.append("  ".join(f"{_fmt(shown.get(name)):<12}" for name in fixed) + "  " + _fmt(other))
     if not rows:
-        lines.append("(no completed cycles)")
+        lines.append("(no completed cycles)" if not found else "(no readable cycles)")
     _emit(args, rows, "\n".join(lines))
-    return 0
+    return _damaged(args.FILE, found)
 
 
 def _show(args: argparse.Namespace) -> int:
@@ -196,11 +211,19 @@ def _recover(args: argparse.Namespace) -> int:
     from logs.recover import recover
 
     doc = recover(args.IN, args.OUT)
-    text = (
-        f"{doc['target']}: {doc['cycles']} completed cycles, {doc['messages_kept']} messages kept, "
-        f"{doc['messages_dropped']} of the unfinished cycle dropped"
-        + (f" (source was cut short: {doc['reason']})" if doc["reason"] else " (source was already finished)")
-    )
-    _emit(args, doc, text)
-    return 0
+    lines = [
+        f"{doc['target']}: {doc['cycles']} cycles kept, {doc['messages_kept']} messages kept, "
+        f"{doc['messages_dropped']} dropped"
+        + (f" (source not finished: {doc['reason']})" if doc["reason"] else " (source was finished)")
+    ]
+    if doc["lost_cycles"]:
+        lines.append(f"  lost cycles: {_fmt(doc['lost_cycles'])}")
+    lines += [f"  stepped over {damage}" for damage in doc["damage"]]
+    if doc["result_lost"]:
+        lines.append("  the run's result record was lost: the new one says the log was recovered")
+    if doc["attachments_lost"]:
+        lines.append(f"  damaged attachments left out: {', '.join(doc['attachments_lost'])}")
+    lines.append("  something was lost (exit 1)" if doc["lost"] else "  nothing was lost")
+    _emit(args, doc, "\n".join(lines))
+    return 1 if doc["lost"] else 0
 

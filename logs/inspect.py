@@ -24,8 +24,22 @@ SERIES = ("command", "response", "error")
 """The per-axis series of samples and traces."""
 
 
+def damage(reader: RunReader) -> list[str]:
+    """What is damaged in the log, in words (empty for a sound one; a file merely cut short by
+    a killed run is unfinished, not damaged). Reads every chunk once (:meth:`RunReader.check`)."""
+    found = [f"the file starts with an {reader.header_problem}"] if reader.header_problem else []
+    if reader.summary_problem:
+        found.append(f"the file has a footer but {reader.summary_problem}; it was read by a linear scan")
+    found += [d.describe() for d in reader.check()]
+    return found
+
+
 def info(reader: RunReader) -> dict[str, Any]:
-    """Run metadata, topics with message counts, duration and result of one log."""
+    """Run metadata, topics with message counts, duration, result and damage of one log.
+
+    A finished file's counts are its summary's: what was written, damaged chunks included.
+    """
+    damaged = damage(reader)
     counts = reader.counts()
     span = reader.time_range_ns()
     start_ns = reader.start_ns if reader.start_ns is not None else (span[0] if span else None)
@@ -34,6 +48,7 @@ def info(reader: RunReader) -> dict[str, Any]:
         "size_bytes": reader.size,
         "finished": reader.finished,
         "unfinished_reason": None if reader.finished else (reader.summary_problem or reader.scan_stop),
+        "damage": damaged,
         "library": reader.header.library,
         "run": reader.run,
         "result": reader.result,
@@ -161,11 +176,13 @@ def export(reader: RunReader, fmt: str, out_dir: str | Path) -> list[str]:
         out_dir: the directory to write into (created).
 
     Raises:
-        BadValue: an unknown format.
+        BadValue: an unknown format, or ``out_dir`` is an existing file.
     """
     if fmt not in ("csv", "npz"):
         raise BadValue("--format", fmt, "csv or npz")
     out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise BadValue("--out", str(out), "a directory to write into (this is a file)")
     out.mkdir(parents=True, exist_ok=True)
     samples = reader.messages(TOPIC_SAMPLE)
     cycle_rows = reader.cycles()

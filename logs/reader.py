@@ -2,10 +2,16 @@
 
 A finished file (footer, summary, closing magic) is opened from its summary alone: topic
 counts come from the statistics record and one topic's messages are found through the
-per-chunk message indexes, so ``bench logs info`` and ``cycles`` never decode the samples. A
-file cut short (a killed run) has none of that; it is scanned record by record until the
-first record that does not fit in the file, and the message indexes the writer leaves
-after every chunk stand in for the summary's.
+per-chunk message indexes, so ``bench logs info`` and ``cycles`` never decode the samples.
+The summary is trusted only when its CRC checks and its indexes point at the records they
+name; otherwise (bytes inserted or removed, a damaged summary) the file is scanned. A file cut
+short (a killed run) has no summary either; it is scanned record by record, and the message
+indexes the writer leaves after every chunk stand in for the summary's.
+
+Damage does not end the reading: a chunk whose records fail their CRC or do not decompress is
+skipped and the reading goes on with the next; where the record framing itself is broken the
+scan looks forward for the next record that proves itself whole (a chunk or attachment whose
+CRC checks, the DataEnd record). What was skipped is listed in :attr:`RunReader.damage`.
 
 Bad input — a missing, empty or non-MCAP file — raises :class:`drivers.errors.BadValue`.
 """
@@ -15,6 +21,7 @@ from __future__ import annotations
 import json
 import mmap
 import struct
+import zlib
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -43,8 +50,10 @@ from logs.records import (
     RECORD_HEAD,
     AttachmentRef,
     ChunkRef,
+    Damage,
     RawMessage,
     chunk_records,
+    find_intact_record,
     iter_chunk_messages,
     iter_records,
     message_at,
@@ -53,6 +62,8 @@ from logs.records import (
 )
 from logs.schema import TOPIC_CYCLE, TOPIC_SAMPLE
 
+_OPCODES = frozenset(int(opcode) for opcode in Opcode)
+_FOOTER_CRC_SPAN = RECORD_HEAD.size + 16  # the footer's opcode, length and two offsets
 
 
 def _decode_metadata(record: Metadata) -> dict[str, Any]:
@@ -108,6 +119,8 @@ class RunReader:
         """True when the file has its footer and summary."""
         self.scan_stop: str | None = None
         """Why the linear scan stopped early, or None."""
+        self.damage: list[Damage] = []
+        """What could not be read and was stepped over, in file order (see :meth:`check`)."""
         self.footer: Footer | None = None
         """The footer, when the file ends with one and the closing magic."""
         self.footer_offset: int | None = None
@@ -165,6 +178,10 @@ class RunReader:
                     record = AttachmentIndex.read(body)
                     attachments.append(AttachmentRef(record.name, record.media_type, record.offset, record.data_size))
                 pos += RECORD_HEAD.size + length
+            mismatch = self._summary_mismatch(footer, footer_at, chunk_indexes, metadata_indexes, attachments)
+            if mismatch:
+                self.summary_problem = f"its summary does not match the file ({mismatch})"
+                return False
             metadata = {index.name: Metadata.read(record_body(view, index.offset)) for index in metadata_indexes}
         except (struct.error, ValueError, UnicodeDecodeError, KeyError, McapError) as exc:
             # A damaged summary: fall back to the scan; `verify` says what is wrong.
@@ -180,6 +197,33 @@ class RunReader:
         self.finished = True
         return True
 
+    def _summary_mismatch(self, footer: Footer, footer_at: int, chunk_indexes: list[ChunkIndex],
+                          metadata_indexes: list[MetadataIndex], attachments: list[AttachmentRef]) -> str | None:
+        """Why the summary cannot be trusted to describe this file, or None."""
+        view = self._view
+        summary = view[footer.summary_start : footer_at + _FOOTER_CRC_SPAN]
+        if footer.summary_crc and zlib.crc32(summary) != footer.summary_crc:
+            return "summary CRC mismatch"
+
+        def record_at(offset: int, opcode: int, length: int | None = None) -> bool:
+            if not 0 < offset <= self.size - RECORD_HEAD.size or view[offset] != opcode:
+                return False
+            return length is None or RECORD_HEAD.size + RECORD_HEAD.unpack_from(view, offset)[1] == length
+
+        for index in chunk_indexes:
+            if not record_at(index.chunk_start_offset, Opcode.CHUNK, index.chunk_length):
+                return f"no chunk of {index.chunk_length} bytes at byte {index.chunk_start_offset}"
+            for offset in index.message_index_offsets.values():
+                if not record_at(offset, Opcode.MESSAGE_INDEX):
+                    return f"no message index at byte {offset}"
+        for index in metadata_indexes:
+            if not record_at(index.offset, Opcode.METADATA):
+                return f"no metadata record {index.name!r} at byte {index.offset}"
+        for ref in attachments:
+            if not record_at(ref.offset, Opcode.ATTACHMENT):
+                return f"no attachment {ref.name!r} at byte {ref.offset}"
+        return None
+
     def _scan(self) -> None:
         view, size = self._view, self.size
         pos = len(MAGIC)
@@ -189,20 +233,32 @@ class RunReader:
                 return
             opcode, length = RECORD_HEAD.unpack_from(view, pos)
             end = pos + RECORD_HEAD.size + length
-            if end > size:
-                self._stop(pos, f"the file ends inside a {opcode_name(opcode)} record")
+            if opcode not in _OPCODES or opcode == Opcode.MESSAGE:  # no message lives outside a chunk
+                problem = f"no record starts here ({opcode_name(opcode)})"
+            elif end > size:
+                problem = f"the file ends inside a {opcode_name(opcode)} record"
+            else:
+                try:
+                    self._scan_record(opcode, pos, end)
+                except (struct.error, ValueError, UnicodeDecodeError, McapError) as exc:
+                    problem = f"unreadable {opcode_name(opcode)} record ({exc or type(exc).__name__})"
+                else:
+                    if opcode == Opcode.FOOTER:
+                        return
+                    pos = end
+                    continue
+            resume = find_intact_record(view, pos + 1, size)
+            if resume is None:
+                self._stop(pos, problem)
                 return
-            try:
-                self._scan_record(opcode, pos, end)
-            except (struct.error, ValueError, UnicodeDecodeError, McapError) as exc:
-                self._stop(pos, f"unreadable {opcode_name(opcode)} record ({exc or type(exc).__name__})")
-                return
-            if opcode == Opcode.FOOTER:
-                return
-            pos = end
+            self.damage.append(Damage(pos, resume - pos, f"{problem}; read on from the next whole record"))
+            pos = resume
 
     def _stop(self, offset: int, reason: str) -> None:
         self.scan_stop = f"{reason} at byte {offset} of {self.size}"
+        if self.chunks and self.chunks[-1].offset < offset:
+            # The file may end inside the message indexes after the last chunk: read it whole.
+            self.chunks[-1].message_index.clear()
 
     def _scan_record(self, opcode: int, pos: int, end: int) -> None:
         view = self._view
@@ -210,11 +266,12 @@ class RunReader:
             self._define(opcode, view, pos)
         elif opcode == Opcode.CHUNK:
             chunk = ChunkRef(pos, end - pos)
-            records = chunk_records(view, chunk)
-            for inner_opcode, inner_pos, _ in iter_records(records):
-                if inner_opcode in (Opcode.SCHEMA, Opcode.CHANNEL):
-                    self._define(inner_opcode, records, inner_pos)
             self.chunks.append(chunk)
+            records = self._records(chunk)
+            if records is not None:
+                for inner_opcode, inner_pos, _ in iter_records(records):
+                    if inner_opcode in (Opcode.SCHEMA, Opcode.CHANNEL):
+                        self._define(inner_opcode, records, inner_pos)
         elif opcode == Opcode.MESSAGE_INDEX and self.chunks:
             (channel_id,) = struct.unpack_from("<H", view, pos + RECORD_HEAD.size)
             self.chunks[-1].message_index[channel_id] = pos
@@ -259,11 +316,17 @@ class RunReader:
             return {channel.topic: int(by_id.get(cid, 0)) for cid, channel in self.channels.items()}
         counts = dict.fromkeys(self.channels, 0)
         for chunk in self.chunks:
-            if chunk.message_index:
-                for cid, offset in chunk.message_index.items():
-                    counts[cid] = counts.get(cid, 0) + len(self._index_offsets(offset))
-            else:
-                for message in iter_chunk_messages(chunk_records(self._view, chunk)):
+            if chunk.damage is not None:
+                continue
+            try:
+                indexed = {cid: len(self._index_offsets(offset)) for cid, offset in chunk.message_index.items()}
+            except BadValue:  # a damaged message index: count the chunk's own records instead
+                indexed = {}
+            if indexed:
+                for cid, n in indexed.items():
+                    counts[cid] = counts.get(cid, 0) + n
+            elif (records := self._records(chunk)) is not None:
+                for message in iter_chunk_messages(records):
                     counts[message.channel_id] = counts.get(message.channel_id, 0) + 1
         return {self.channels[cid].topic: n for cid, n in counts.items() if cid in self.channels}
 
@@ -286,12 +349,37 @@ class RunReader:
         for chunk in self.chunks:
             if chunk.message_index and cid not in chunk.message_index:
                 continue
-            records = chunk_records(self._view, chunk)
+            records = self._records(chunk)
+            if records is None:
+                continue  # listed in `damage`
             if not chunk.message_index:
                 yield from iter_chunk_messages(records, cid)
                 continue
-            for offset in self._index_offsets(chunk.message_index[cid]):
-                yield message_at(records, int(offset))
+            try:
+                found = [message_at(records, int(offset)) for offset in self._index_offsets(chunk.message_index[cid])]
+            except BadValue:  # a damaged message index: the chunk itself says where its messages are
+                found = list(iter_chunk_messages(records, cid))
+            yield from found
+
+    def check(self) -> list[Damage]:
+        """Read every chunk once (decompress, CRC) and return :attr:`damage`, in file order."""
+        for chunk in self.chunks:
+            if not chunk.checked and chunk.damage is None:
+                self._records(chunk)
+        return self.damage
+
+    def segments(self) -> Iterator[tuple[int, bytes | None, Damage | None]]:
+        """The data section in file order: ``(offset, records, None)`` for each readable chunk,
+        ``(offset, None, damage)`` for each damaged chunk or stretch of unreadable bytes."""
+        chunk_offsets = {chunk.offset for chunk in self.chunks}
+        items: list[ChunkRef | Damage] = [*self.chunks, *(d for d in self.damage if d.offset not in chunk_offsets)]
+        for item in sorted(items, key=lambda item: item.offset):
+            if isinstance(item, Damage):
+                yield item.offset, None, item
+            elif (records := self._records(item)) is not None:
+                yield item.offset, records, None
+            else:
+                yield item.offset, None, next(d for d in self.damage if d.offset == item.offset)
 
     def messages(self, topic: str) -> list[dict[str, Any]]:
         """The decoded messages of ``topic``, in file order.
@@ -355,6 +443,20 @@ class RunReader:
         self.close()
 
     # --- internals --------------------------------------------------------------------
+
+    def _records(self, chunk: ChunkRef) -> bytes | None:
+        """The chunk's decompressed records, or None (and an entry in `damage`) when damaged."""
+        if chunk.damage is not None:
+            return None
+        try:
+            records = chunk_records(self._view, chunk)
+        except BadValue as exc:
+            chunk.damage = str(exc)
+            self.damage.append(Damage(chunk.offset, chunk.length, f"damaged chunk ({exc})"))
+            self.damage.sort(key=lambda d: d.offset)
+            return None
+        chunk.checked = True
+        return records
 
     def _index_offsets(self, offset: int) -> np.ndarray:
         """Offsets within the chunk's records of one channel's messages (its message index)."""

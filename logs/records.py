@@ -38,6 +38,26 @@ class ChunkRef:
     """Length of the whole record, bytes."""
     message_index: dict[int, int] = field(default_factory=dict)
     """Channel id → file offset of that channel's message-index record after the chunk."""
+    damage: str | None = None
+    """Why the chunk's records cannot be read (CRC, compression), once a read found out."""
+    checked: bool = False
+    """True once the chunk's records decompressed and their CRC checked."""
+
+
+@dataclass
+class Damage:
+    """A stretch of a log that cannot be read: a damaged chunk, or bytes between whole records."""
+
+    offset: int
+    """File offset where it starts."""
+    length: int
+    """Its length, bytes."""
+    reason: str
+    """What is wrong, in words."""
+
+    def describe(self) -> str:
+        """``"bytes A..B: reason"``."""
+        return f"bytes {self.offset}..{self.offset + self.length - 1}: {self.reason}"
 
 
 @dataclass
@@ -102,6 +122,61 @@ def chunk_records(view: Any, ref: ChunkRef, *, check_crc: bool = True) -> bytes:
     if check_crc and crc != 0 and zlib.crc32(data) != crc:
         raise BadValue(f"chunk at byte {ref.offset}", f"CRC {zlib.crc32(data):#010x}", f"CRC {crc:#010x}")
     return data
+
+
+_DATA_END_BODY = 4
+
+
+def find_intact_record(view: Any, start: int, end: int) -> int | None:
+    """The offset of the first record at or after ``start`` that proves itself whole.
+
+    After damage the record framing cannot be trusted, so a reader looks for where it can be
+    again: a chunk whose records decompress to its CRC, an attachment whose CRC checks, or
+    the DataEnd record (opcode and length both fixed). A bit pattern that merely looks like
+    a record header fails these checks, so the scan never resumes inside garbage.
+
+    Args:
+        view: the file's bytes (a memory map).
+        start, end: the byte range to search.
+    """
+    pos = start
+    while pos < end:
+        hits = [hit for opcode in (Opcode.CHUNK, Opcode.ATTACHMENT, Opcode.DATA_END)
+                if (hit := view.find(bytes([opcode]), pos, end)) >= 0]
+        if not hits:
+            return None
+        pos = min(hits)
+        if _proves_whole(view, pos, end):
+            return pos
+        pos += 1
+    return None
+
+
+def _proves_whole(view: Any, pos: int, end: int) -> bool:
+    if pos + RECORD_HEAD.size > end:
+        return False
+    opcode, length = RECORD_HEAD.unpack_from(view, pos)
+    record_end = pos + RECORD_HEAD.size + length
+    if record_end > end:
+        return False
+    if opcode == Opcode.DATA_END:
+        return length == _DATA_END_BODY
+    body = pos + RECORD_HEAD.size
+    try:
+        if opcode == Opcode.CHUNK:
+            (crc,) = struct.unpack_from("<I", view, body + 24)
+            (name_len,) = struct.unpack_from("<I", view, body + CHUNK_HEAD.size)
+            (data_len,) = struct.unpack_from("<Q", view, body + CHUNK_HEAD.size + 4 + name_len)
+            if crc == 0 or CHUNK_HEAD.size + 4 + name_len + 8 + data_len != length:
+                return False
+            chunk_records(view, ChunkRef(pos, record_end - pos))
+            return True
+        if opcode == Opcode.ATTACHMENT:
+            (crc,) = struct.unpack_from("<I", view, record_end - 4)
+            return crc != 0 and zlib.crc32(view[body : record_end - 4]) == crc
+    except (struct.error, BadValue):
+        return False
+    return False
 
 
 def iter_chunk_messages(records: bytes, channel_id: int | None = None) -> Iterator[RawMessage]:

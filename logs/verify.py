@@ -13,8 +13,11 @@ Checks, each adding a plain-language problem to the report when it fails:
   fault can stand for several scans) or was aborted, so a gap nothing accounts for is a
   problem; cycles do not overlap;
 - **cycles** — cycle numbers are 0..N-1, each once, with N the ``result`` metadata's
-  ``cycles_attempted`` (spoiled, repeated cycles included) or else its ``cycles``; samples
-  belong to a cycle that has a summary.
+  ``cycles_logged`` (the summaries an interrupted run's writer saw into the file, see
+  :mod:`logs.writer`), else its ``cycles_attempted`` (spoiled, repeated cycles included),
+  else its ``cycles``; a recovered log's ``lost_cycles`` are declared missing and must be
+  absent; samples belong to a cycle that has a summary. A cycle the writer closed as
+  ``interrupted`` may lack ticks, as an aborted one may.
 
 The report lists at most a few problems of each kind and counts the rest.
 """
@@ -34,6 +37,7 @@ from drivers.errors import BadValue
 from logs.reader import RunReader
 from logs.records import chunk_records
 from logs.schema import TOPIC_CYCLE, TOPIC_SAMPLE
+from logs.writer import INTERRUPTED
 
 _SHOWN_PER_KIND = 5
 # What reading damaged bytes can raise, below the reader's own BadValue (a ValueError).
@@ -194,14 +198,19 @@ def _check_cycles(reader: RunReader, problems: _Problems) -> list[dict[str, Any]
             problems.add("cycles", f"cycle {number} has more than one summary")
         seen.add(number)
     result = reader.result or {}
-    expected = result.get("cycles_attempted", result.get("cycles"))
-    top = max(expected if isinstance(expected, int) else 0, max(numbers, default=-1) + 1)
+    key = next((k for k in ("cycles_logged", "cycles_attempted", "cycles") if isinstance(result.get(k), int)), None)
+    expected = result[key] if key else None
+    declared_lost = result.get("lost_cycles") if isinstance(result.get("lost_cycles"), list) else []
+    lost = {n for n in declared_lost if isinstance(n, int)}
+    top = max(expected if expected is not None else 0, max(numbers, default=-1) + 1)
     for number in range(top):
-        if number not in seen:
+        if number not in seen and number not in lost:
             problems.add("cycles", f"cycle {number} is missing (no /bench/cycle summary)")
-    if isinstance(expected, int) and len(seen) != expected:
-        key = "cycles_attempted" if "cycles_attempted" in result else "cycles"
-        problems.add("cycles", f"{len(seen)} cycles logged, metadata result says {key} {expected}")
+    for number in sorted(seen & lost):
+        problems.add("cycles", f"cycle {number} is logged, metadata result lists it in lost_cycles")
+    if expected is not None and len(seen) != expected - len({n for n in lost if n < expected}):
+        text = f"{key} {expected}" + (f" less {len(lost)} lost" if lost else "")
+        problems.add("cycles", f"{len(seen)} cycles logged, metadata result says {text}")
     return cycles
 
 
@@ -242,7 +251,7 @@ def _check_ticks(reader: RunReader, cycles: list[dict[str, Any]], problems: _Pro
             problems.add("ticks", f"cycle {number}: tick {outside[0]} outside {window.start}..{window.stop - 1}")
         present = set(ticks)
         missing = count - len(present)
-        if missing > 0 and not _reports_fault(summary) and summary.get("verdict") != "aborted":
+        if missing > 0 and not _reports_fault(summary) and summary.get("verdict") not in ("aborted", INTERRUPTED):
             gap = next(tick for tick in window if tick not in present)
             problems.add(
                 "ticks",

@@ -15,10 +15,19 @@ Layout written: header; one JSON Schema and one JSON channel per topic of
 str → str); the messages, zstd-chunked, one chunk per cycle at least; attachments;
 metadata ``result``; the summary with chunk, message, attachment and metadata indexes and a
 data-section CRC, which :mod:`logs.reader` and ``bench logs verify`` check.
+
+A log closed in the middle of a cycle (Ctrl-C, an exception in a procedure or a save, or a
+process that exits with the log still open, which an ``atexit`` hook closes) still passes
+``verify``: the writer closes the cycle in progress with a summary of verdict
+``interrupted`` covering the samples it holds, and the ``result`` record then says how many
+cycle summaries the file holds (``cycles_logged``). It says so too for a result of verdict
+``interrupted``: an interrupt can fall between a summary reaching the file and the runner
+counting that cycle, so the runner's ``cycles_attempted`` may be one short.
 """
 
 from __future__ import annotations
 
+import atexit
 import json
 import math
 import threading
@@ -119,6 +128,9 @@ def _metadata(values: Mapping[str, Any]) -> dict[str, str]:
 _FLUSH = object()
 _STOP = object()
 
+INTERRUPTED = "interrupted"
+"""Verdict of a cycle the log was closed in the middle of (and of a run stopped by Ctrl-C)."""
+
 
 class RunLog:
     """One run's MCAP log, written by a background thread.
@@ -147,6 +159,9 @@ class RunLog:
         self._error: BaseException | None = None
         self._closed = False
         self._last_t = 0.0
+        # The cycle whose samples are in but whose summary is not: [cycle, first tick, last tick, t].
+        self._open_cycle: list[Any] | None = None
+        self._cycles_logged = 0
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             self._file = open(self.path, "wb")
@@ -174,8 +189,11 @@ class RunLog:
         self._put = self._pending.append
         self._wake = threading.Event()
         self._ch_sample = self._channels[TOPIC_SAMPLE]
+        self._ch_cycle = self._channels[TOPIC_CYCLE]
         self._thread = threading.Thread(target=self._drain, name=f"runlog:{self.path.name}", daemon=True)
         self._thread.start()
+        # A process that ends with the log open (an uncaught exception) still finishes the file.
+        atexit.register(self._close_at_exit)
 
     # --- the loop's side -------------------------------------------------------------
 
@@ -237,10 +255,8 @@ class RunLog:
         if self._closed:
             return
         self._closed = True
-        if result is not None:
-            self._put((_STOP, dict(result)))
-        else:
-            self._put((_STOP, None))
+        atexit.unregister(self._close_at_exit)
+        self._put((_STOP, None if result is None else dict(result)))
         self._wake.set()
         self._thread.join()
         try:
@@ -262,6 +278,12 @@ class RunLog:
         self.close()
 
     # --- internals --------------------------------------------------------------------
+
+    def _close_at_exit(self) -> None:
+        try:
+            self.close({"verdict": "unfinished", "reason": "the process exited with its run log still open"})
+        except LogWriteError:
+            pass  # at exit there is no one left to tell; `bench logs verify` will
 
     def _send(self, topic: str | None, message: Any) -> None:
         if self._error is not None or self._closed:
@@ -298,8 +320,7 @@ class RunLog:
                 continue
             channel_id, message = pending.popleft()
             if channel_id is _STOP:
-                if message is not None:
-                    self._guarded(self._mcap.add_metadata, "result", _metadata(message))
+                self._guarded(self._finish, message)
                 return
             if channel_id is not None:
                 self._guarded(write, channel_id, message)
@@ -317,6 +338,20 @@ class RunLog:
         except Exception as exc:  # noqa: BLE001 - kept for the loop's next call, never lost
             self._remember(exc)
 
+    def _finish(self, result: dict[str, Any] | None) -> None:
+        """Close a cycle left open, then write metadata ``result`` (when there is one)."""
+        closed_one = self._open_cycle is not None
+        if closed_one:
+            cycle, first, last, t = self._open_cycle
+            self._write(self._channels[TOPIC_CYCLE], {
+                "cycle": cycle, "t": t, "ticks": last - first + 1, "first_tick": first - 1, "verdict": INTERRUPTED,
+                "reason": "the log was closed before the cycle ended; ticks counts the samples logged"})
+        if result is None:
+            return
+        if closed_one or result.get("verdict") in (INTERRUPTED, "unfinished"):
+            result = {**result, "cycles_logged": self._cycles_logged}
+        self._mcap.add_metadata("result", _metadata(result))
+
     def _write(self, channel_id: int, message: Mapping[str, Any]) -> None:
         try:
             t = message["t"]
@@ -328,3 +363,13 @@ class RunLog:
         sequence = self._sequence[channel_id]
         self._sequence[channel_id] = sequence + 1
         self._mcap.add_message(channel_id, stamp, encode(message), stamp, sequence)
+        if channel_id == self._ch_sample:
+            cycle, tick = message.get("cycle"), message.get("tick")
+            if isinstance(cycle, int) and isinstance(tick, int):
+                if self._open_cycle is None or self._open_cycle[0] != cycle:
+                    self._open_cycle = [cycle, tick, tick, t]
+                else:
+                    self._open_cycle[2:] = [tick, t]
+        elif channel_id == self._ch_cycle:
+            self._cycles_logged += 1
+            self._open_cycle = None

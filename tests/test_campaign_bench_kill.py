@@ -71,8 +71,10 @@ def test_a_bench_killed_mid_run_keeps_every_completed_cycle_for_every_procedure(
             before = reader.cycles()
         assert len(before) >= 3 and "repeat" in [c["verdict"] for c in before], (name, before)
         fixed = tmp_path / f"{name}-recovered.mcap"
-        assert main(["logs", "recover", str(log), str(fixed), "--json"]) == 0
-        assert json.loads(capsys.readouterr().out)["cycles"] == len(before), name
+        # Exit 1: a killed run loses its result record (and any of the cycle in progress).
+        assert main(["logs", "recover", str(log), str(fixed), "--json"]) == 1
+        recovered = json.loads(capsys.readouterr().out)
+        assert recovered["cycles"] == len(before) and recovered["result_lost"] and not recovered["lost_cycles"], name
         assert main(["logs", "cycles", str(fixed), "--json"]) == 0
         assert json.loads(capsys.readouterr().out) == before, name  # every completed cycle, unchanged
         report = verify(str(fixed))

@@ -138,9 +138,11 @@ def test_a_run_killed_with_sigkill_keeps_every_completed_cycle(tmp_path: Path, c
         samples_before = len(reader.messages("/bench/sample"))
     assert len(before) >= 2
 
-    assert main(["logs", "recover", str(log), str(tmp_path / "recovered.mcap"), "--json"]) == 0
+    # Exit 1: the killed run's result record (and any of the cycle in progress) is lost.
+    assert main(["logs", "recover", str(log), str(tmp_path / "recovered.mcap"), "--json"]) == 1
     recovered = json.loads(capsys.readouterr().out)
-    assert recovered["cycles"] == len(before)
+    assert recovered["cycles"] == len(before) and recovered["lost"] and recovered["result_lost"]
+    assert recovered["reason"] and not recovered["lost_cycles"]
     assert main(["logs", "cycles", str(tmp_path / "recovered.mcap"), "--json"]) == 0
     rows = json.loads(capsys.readouterr().out)
     assert rows == before  # every completed cycle, unchanged

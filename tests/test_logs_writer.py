@@ -218,8 +218,11 @@ def test_close_in_a_finally_after_a_failure_still_finishes_the_file(tmp_path: Pa
     with pytest.raises(LogWriteError, match="closed"):
         log.sample({"cycle": 0, "tick": 1, "t": 0.01, "command": [1], "response": [1]})
     with RunReader(path) as reader:
-        assert reader.finished and reader.result == {"verdict": "aborted"}
+        # The cycle in progress is closed with a summary saying so, and the result counts it.
+        assert reader.finished and reader.result == {"verdict": "aborted", "cycles_logged": 1}
         assert reader.counts()["/bench/sample"] == 1
+        (summary,) = reader.cycles()
+        assert summary["verdict"] == "interrupted" and summary["ticks"] == 1
 
 
 def test_numpy_values_are_logged_and_non_finite_numbers_become_null(tmp_path: Path) -> None:
