@@ -611,9 +611,10 @@ def bad_samples(corrupted: dict[str, list[int]], good: list[list[int]]) -> int:
     return total
 
 
-SPOILED_VERDICTS = ("repeat", "aborted")
-"""Cycle verdicts of the runner's spoiled cycles: logged as the record of what happened, never
-delivered to the procedure. Every other verdict is the procedure's, on data it was given."""
+SPOILED_VERDICTS = ("repeat", "aborted", "interrupted")
+"""Cycle verdicts of the runner's spoiled cycles (and of a cycle the run log closed as
+``interrupted``, `logs.writer`): logged as the record of what happened, never delivered to
+the procedure. Every other verdict is the procedure's, on data it was given."""
 
 
 def logged_good_ticks(sample_cycles: np.ndarray, sample_ticks: np.ndarray,
