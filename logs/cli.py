@@ -74,6 +74,14 @@ def _fmt(value: Any) -> str:
     return "-" if value is None else str(value)
 
 
+def _short(value: Any) -> str:
+    """A value for one line of text: a long list or table by its size (``--json`` has it whole)."""
+    shown = _fmt(value)
+    if len(shown) <= 60:
+        return shown
+    return f"({len(value)} values)" if isinstance(value, (list, dict)) else shown[:57] + "…"
+
+
 def _info(args: argparse.Namespace) -> int:
     from logs.inspect import info
     from logs.reader import RunReader
@@ -175,8 +183,12 @@ def _compare(args: argparse.Namespace) -> int:
     with RunReader(args.A) as a, RunReader(args.B) as b:
         doc = compare(a, b)
     lines = [f"A {doc['a']}", f"B {doc['b']}"]
-    for key, pair in doc["run_differences"].items():
-        lines.append(f"  run.{key}: A {_fmt(pair['a'])} | B {_fmt(pair['b'])}")
+    for section in ("run", "result"):
+        differences = doc[f"{section}_differences"]
+        if not differences:
+            lines.append(f"  {section}: the same")
+        for key, pair in differences.items():
+            lines.append(f"  {section}.{key}: A {_short(pair['a'])} | B {_short(pair['b'])}")
     lines.append(f"{'cycle':<6} {'A peak_error':<24} {'B peak_error':<24} change")
     for row in doc["cycles"]:
         peak_a = _fmt((row["a"] or {}).get("peak_error"))

@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import csv
 import tomllib
+from collections import defaultdict
+from dataclasses import dataclass
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
@@ -16,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from drivers.errors import BadValue
-from drivers.profile import RigProfile
+from drivers.profile import Calibration, RigProfile
 from logs.reader import RunReader, columns
 from logs.schema import PROFILE_SUFFIX, TOPIC_EVENT, TOPIC_SAMPLE, TOPIC_TRACE
 
@@ -77,7 +79,12 @@ def cycles(reader: RunReader) -> list[dict[str, Any]]:
     return reader.cycles()
 
 
-def _cycle(reader: RunReader, number: int) -> dict[str, Any]:
+def cycle_summary(reader: RunReader, number: int) -> dict[str, Any]:
+    """Cycle ``number``'s ``/bench/cycle`` summary.
+
+    Raises:
+        BadValue: the log has no such cycle.
+    """
     summaries = reader.cycles()
     for summary in summaries:
         if summary.get("cycle") == number:
@@ -87,47 +94,174 @@ def _cycle(reader: RunReader, number: int) -> dict[str, Any]:
     raise BadValue("--cycle", number, expected)
 
 
-def axis_names(reader: RunReader, count: int) -> list[str]:
-    """Names of a run's ``count`` axes: its rig profile's DACs, from the profile attached to
-    the log (``NAME.profile.toml``); ``axis 0``, ``axis 1``… for a log without one."""
+@dataclass(frozen=True)
+class Axis:
+    """One axis of a run and how its codes read in engineering units.
+
+    From the rig profile attached to the log (``NAME.profile.toml``): the DAC's calibration
+    for commands (and for differences on the command scale, the runner's error), the feedback
+    ADC's for responses. Without a profile every unit is ``codes``.
+    """
+
+    name: str
+    command_unit: str
+    response_unit: str
+    command_cal: Calibration | None = None
+    response_cal: Calibration | None = None
+
+    def command(self, codes: np.ndarray) -> np.ndarray:
+        """DAC codes as command values (codes without a profile)."""
+        return codes if self.command_cal is None else self.command_cal.to_value(codes)
+
+    def response(self, codes: np.ndarray) -> np.ndarray:
+        """Feedback ADC codes as response values."""
+        return codes if self.response_cal is None else self.response_cal.to_value(codes)
+
+    def difference(self, codes: np.ndarray) -> np.ndarray:
+        """A difference of codes on the command scale (an error) in command units."""
+        return codes if self.command_cal is None else codes * self.command_cal.slope
+
+
+def _profile(reader: RunReader) -> RigProfile | None:
     for ref in reader.attachments:
         if ref.name.endswith(PROFILE_SUFFIX):
             try:
-                profile = RigProfile.from_mapping(tomllib.loads(bytes(reader.attachment(ref).data).decode()), ref.name)
+                return RigProfile.from_mapping(tomllib.loads(bytes(reader.attachment(ref).data).decode()), ref.name)
             except (BadValue, tomllib.TOMLDecodeError, UnicodeDecodeError):
-                break  # an unreadable profile costs the names only
-            names = [dac.name for dac, _ in profile.axes]
-            if len(names) == count:
-                return names
-    return [f"axis {i}" for i in range(count)]
+                return None  # an unreadable profile costs the names and units only
+    return None
+
+
+def axes(reader: RunReader, count: int) -> list[Axis]:
+    """The run's ``count`` axes: its rig profile's DAC → feedback pairs, with their units,
+    when the log has a profile with that many axes; ``axis 0``, ``axis 1``… in codes otherwise."""
+    profile = _profile(reader)
+    if profile is not None and len(profile.axes) == count:
+        return [Axis(dac.name, dac.unit or "value", adc.unit or "value", dac.cal, adc.cal) for dac, adc in profile.axes]
+    return [Axis(f"axis {i}", "codes", "codes") for i in range(count)]
+
+
+def axis_names(reader: RunReader, count: int) -> list[str]:
+    """Names of a run's ``count`` axes (see :func:`axes`)."""
+    return [axis.name for axis in axes(reader, count)]
+
+
+@dataclass
+class CycleSeries:
+    """One cycle's (or a whole run's) series, per axis, with time in seconds.
+
+    ``command`` and ``response`` are codes, shape (axes, ticks), at ``t``. ``error`` (codes on
+    the command scale, at ``error_t``) is the procedure's logged tracking error, or
+    ``command − response`` for a procedure that plays its command as the reference (no trace);
+    None where the log defines none (identify's open-loop test). ``reference`` and
+    ``reference_error`` are in engineering units (``reference_unit``) for a closed loop whose
+    trace logs its reference (selftune: ``r``, ``r − y``).
+    """
+
+    t: np.ndarray
+    command: np.ndarray
+    response: np.ndarray
+    error: np.ndarray | None = None
+    error_t: np.ndarray | None = None
+    reference: np.ndarray | None = None
+    reference_error: np.ndarray | None = None
+    reference_t: np.ndarray | None = None
+    reference_unit: str = ""
+
+    @property
+    def ticks(self) -> int:
+        """Samples in the series."""
+        return int(self.t.size)
+
+
+def _by_cycle(messages: list[dict[str, Any]]) -> dict[Any, list[dict[str, Any]]]:
+    out: dict[Any, list[dict[str, Any]]] = defaultdict(list)
+    for message in messages:
+        out[message.get("cycle")].append(message)
+    return out
+
+
+def _one_cycle(samples: list[dict[str, Any]], traces: list[dict[str, Any]], interval_s: float) -> CycleSeries | None:
+    table = columns(samples)
+    if "t" not in table or table.get("command", np.empty(0)).ndim != 2 or table.get("response", np.empty(0)).ndim != 2:
+        return None
+    t = table["t"].astype(float)
+    command, response = table["command"].T.astype(float), table["response"].T.astype(float)
+    out = CycleSeries(t, command, response)
+
+    def times(length: int) -> np.ndarray:
+        # A trace is indexed by tick in the cycle. One shorter than the samples covers the
+        # cycle's last ones (mracs leaves out its lead-in); a longer one (samples lost) runs
+        # on at the tick interval.
+        return t[t.size - length :] if length <= t.size else t[0] + np.arange(length) * interval_s
+
+    trace = traces[-1] if traces else None
+    if trace is not None and isinstance(trace.get("error"), list):
+        error = np.asarray(trace["error"], dtype=float)
+        if error.ndim == 2 and error.shape[0] == command.shape[0]:
+            out.error, out.error_t = error, times(error.shape[1])
+    elif trace is None and command.shape == response.shape:
+        out.error, out.error_t = command - response, t
+    if trace is not None and isinstance(trace.get("r"), list) and isinstance(trace.get("y"), list):
+        r, y = np.asarray(trace["r"], dtype=float), np.asarray(trace["y"], dtype=float)
+        if r.ndim == 1 and r.shape == y.shape and command.shape[0] == 1:
+            out.reference, out.reference_error = r[None], (r - y)[None]
+            out.reference_t, out.reference_unit = times(r.size), str(trace.get("unit", ""))
+    return out
+
+
+def run_series(reader: RunReader, cycle: int | None = None) -> CycleSeries:
+    """The series of one cycle, or of the whole run (cycles joined, a NaN between them so a
+    plot does not draw across a cycle boundary), from the samples and the traces.
+
+    Raises:
+        BadValue: no such cycle, or a log with no samples to draw.
+    """
+    if cycle is not None:
+        cycle_summary(reader, cycle)
+    samples = _by_cycle(reader.messages(TOPIC_SAMPLE))
+    traces = _by_cycle(reader.messages(TOPIC_TRACE))
+    interval = reader.run.get("interval_s")
+    interval_s = float(interval) if isinstance(interval, (int, float)) and interval > 0 else 0.0
+    numbers = [cycle] if cycle is not None else sorted(n for n in samples if isinstance(n, int))
+    parts = [part for n in numbers if (part := _one_cycle(samples.get(n, []), traces.get(n, []), interval_s))]
+    if not parts:
+        where = f"cycle {cycle}" if cycle is not None else str(reader.path)
+        raise BadValue(f"{where} samples", "none logged", "a cycle with /bench/sample command and response")
+    if len(parts) == 1:
+        return parts[0]
+    return CycleSeries(
+        *(_joined([getattr(p, name) for p in parts]) for name in ("t", "command", "response")),
+        *(_joined([getattr(p, name) for p in parts], optional=True)
+          for name in ("error", "error_t", "reference", "reference_error", "reference_t")),
+        reference_unit=parts[0].reference_unit,
+    )
+
+
+def _joined(arrays: list[np.ndarray | None], optional: bool = False) -> Any:
+    """Arrays along their last axis with a NaN column between them (None if any is None)."""
+    if any(a is None for a in arrays):
+        if optional:
+            return None
+    gap = np.full(arrays[0].shape[:-1] + (1,), np.nan)
+    pieces: list[np.ndarray] = []
+    for a in arrays:
+        pieces += [a, gap]
+    return np.concatenate(pieces[:-1], axis=-1)
 
 
 def cycle_series(reader: RunReader, number: int) -> dict[str, np.ndarray]:
-    """The per-axis arrays of one cycle, shape (axes, ticks), from its trace or its samples.
-
-    Returns whichever of ``command``, ``response``, ``error`` were logged (without a
-    logged error it is ``command − response``, the tracking error of ``play``), and ``t``
-    (s, one per tick) when the series come from the samples; a trace is indexed by tick.
+    """The per-axis arrays of one cycle in codes, shape (axes, ticks): ``command``,
+    ``response`` and (where the log defines one, see :class:`CycleSeries`) ``error``, and
+    ``t`` (s, one per sample).
 
     Raises:
-        BadValue: no such cycle.
+        BadValue: no such cycle, or none of its samples logged.
     """
-    _cycle(reader, number)
-    traces = [m for m in reader.messages(TOPIC_TRACE) if m.get("cycle") == number]
-    out: dict[str, np.ndarray] = {}
-    if traces:
-        for name in SERIES:
-            if name in traces[-1]:
-                out[name] = np.asarray(traces[-1][name], dtype=float)
-    else:
-        table = reader.samples(cycle=number)
-        for name in SERIES:
-            if name in table and table[name].ndim == 2:
-                out[name] = table[name].T.astype(float)
-        if "t" in table:
-            out["t"] = table["t"]
-    if "error" not in out and "command" in out and out["command"].shape == out.get("response", np.empty(0)).shape:
-        out["error"] = out["command"] - out["response"]
+    series = run_series(reader, number)
+    out = {"t": series.t, "command": series.command, "response": series.response}
+    if series.error is not None:
+        out["error"] = series.error
     return out
 
 
@@ -147,12 +281,15 @@ def show(reader: RunReader, number: int) -> dict[str, Any]:
     Raises:
         BadValue: no such cycle.
     """
-    summary = _cycle(reader, number)
-    series = cycle_series(reader, number)
+    summary = cycle_summary(reader, number)
+    try:
+        series = cycle_series(reader, number)
+    except BadValue:  # a cycle with no samples (all lost): its summary and events still tell
+        series = {"t": np.empty(0)}
     return {
         "cycle": number,
         "summary": summary,
-        "ticks_logged": max((v.shape[-1] for k, v in series.items() if k != "t"), default=0),
+        "ticks_logged": int(series["t"].size),
         "series": {name: _stats(values) for name, values in series.items() if name != "t" and values.size},
         "events": [e for e in reader.messages(TOPIC_EVENT) if _event_cycle(e) == number],
     }
@@ -243,12 +380,16 @@ def _errors(summary: dict[str, Any]) -> dict[str, Any]:
 
 
 def compare(a: RunReader, b: RunReader) -> dict[str, Any]:
-    """Two runs side by side: differing run metadata, each cycle's errors, and overall.
+    """Two runs side by side: what differs in their run metadata and results, each cycle's
+    errors, and overall.
 
-    ``change`` per cycle is B − A of the per-axis ``peak_error`` and ``mean_error``.
+    ``run_differences`` and ``result_differences`` map a dotted key (``parameters.gain``) to
+    ``{"a", "b"}`` for each value that differs (a side without the key has None); nested
+    tables are compared key by key, so one changed parameter is one entry. The start time and
+    the output path, which differ between any two runs, are left out. ``change`` per cycle is
+    B − A of the per-axis ``peak_error`` and ``mean_error``.
     """
     run_a, run_b = a.run, b.run
-    keys = [k for k in dict.fromkeys([*run_a, *run_b]) if k != "start_ns" and run_a.get(k) != run_b.get(k)]
     cycles_a = {c.get("cycle"): c for c in a.cycles()}
     cycles_b = {c.get("cycle"): c for c in b.cycles()}
     rows = []
@@ -265,10 +406,26 @@ def compare(a: RunReader, b: RunReader) -> dict[str, Any]:
     return {
         "a": str(a.path),
         "b": str(b.path),
-        "run_differences": {k: {"a": run_a.get(k), "b": run_b.get(k)} for k in keys},
+        "run_differences": _differences(run_a, run_b, skip={"start_ns", "parameters.out"}),
+        "result_differences": _differences(a.result or {}, b.result or {}),
         "cycles": rows,
         "overall": {"a": _overall(a, cycles_a), "b": _overall(b, cycles_b)},
     }
+
+
+def _differences(a: dict[str, Any], b: dict[str, Any], prefix: str = "",
+                 skip: frozenset[str] | set[str] = frozenset()) -> dict[str, dict[str, Any]]:
+    out: dict[str, dict[str, Any]] = {}
+    for key in dict.fromkeys([*a, *b]):
+        name = f"{prefix}{key}"
+        if name in skip:
+            continue
+        va, vb = a.get(key), b.get(key)
+        if isinstance(va, dict) and isinstance(vb, dict):
+            out.update(_differences(va, vb, f"{name}.", skip))
+        elif va != vb:
+            out[name] = {"a": va, "b": vb}
+    return out
 
 
 def _overall(reader: RunReader, by_number: dict[Any, dict[str, Any]]) -> dict[str, Any]:

@@ -3,8 +3,10 @@
 One schema per topic, each an object with a ``title`` so Foxglove names it, and every
 numeric field a plain number or an axis-indexed array of numbers so Foxglove can plot it by
 message path (``/bench/sample.response[1]``, ``/bench/cycle.peak_error[0]``). Procedures add
-their own fields (datum, SP1..SP6, duration, jitter, …): the schemas type the fields the
-bench knows and allow any others, so a new procedure never needs a schema change to log.
+their own fields (datum, sp1..sp6, duration_s, jitter, …): the schemas type the fields the
+bench knows, under the names the procedures log them by, and allow any others, so a new
+procedure never needs a schema change to log. ``tests/test_logs_foxglove.py`` checks every
+message path logs/README.md gives against these schemas.
 
 Validation is for tests and ``bench logs verify``; the writer never validates on the hot path.
 """
@@ -34,7 +36,10 @@ _AXIS_MAJOR = {
     "items": {"type": "array", "items": _NUMBER},
     "description": "one array per axis, one value per tick of the cycle",
 }
-# A scalar or one value per axis: procedures log SP1..SP6 and the datum either way.
+# A scalar or one value per axis: the speed-up logs sp1..sp4 and sp6 per axis, sp5 as one
+# number; learn logs its datum either way. A speed-up cycle before sp3 (sp4, sp5) can be
+# computed logs it null.
+_SCALAR_OR_PER_AXIS_OR_NULL = {"anyOf": [_NUMBER, _PER_AXIS, {"type": "null"}]}
 _SCALAR_OR_PER_AXIS = {"anyOf": [_NUMBER, _PER_AXIS]}
 
 
@@ -88,10 +93,11 @@ SCHEMAS: dict[str, dict[str, Any]] = {
                 ],
             },
             "overruns": _COUNT,
-            "duration": {**_NUMBER, "description": "cycle duration, s"},
-            "datum": _SCALAR_OR_PER_AXIS,
+            "duration_s": {**_NUMBER, "description": "speed-up: the segment's duration this cycle, s"},
+            "datum": {"anyOf": [_NUMBER, _PER_AXIS]},
             "jitter": {"anyOf": [_NUMBER, {"type": "object", "additionalProperties": _NUMBER}]},
-            **{f"SP{i}": _SCALAR_OR_PER_AXIS for i in range(1, 7)},
+            **{f"sp{i}": {**_SCALAR_OR_PER_AXIS_OR_NULL, "description": f"speed-up saturation parameter SP{i}"}
+               for i in range(1, 7)},
         },
         ["cycle", "t", "ticks", "first_tick", "verdict"],
     ),

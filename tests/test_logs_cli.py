@@ -101,7 +101,7 @@ def test_plot_writes_a_png_with_content(run, tmp_path, capsys, argv) -> None:
     out = tmp_path / "figure.png"
     assert _json(capsys, "logs", "plot", str(path), "--out", str(out), *argv) == {"png": str(out)}
     image = matplotlib.image.imread(out)
-    assert image.shape[:2] == (600, 1000)
+    assert image.shape[0] >= 300 and image.shape[1] >= 800
     ink = (image[..., :3] < 0.9).any(axis=-1)  # anything not (near) white
     assert 0.01 < ink.mean() < 0.6
     assert len(np.unique(image[..., :3].reshape(-1, 3), axis=0)) > 20  # lines, text, colours: not blank

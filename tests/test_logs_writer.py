@@ -88,7 +88,7 @@ def write_run(
             "cycle": cycle, "t": t_end, "ticks": ticks, "first_tick": first_tick, "verdict": "ok",
             "peak_error": np.abs(error).max(axis=1).tolist(), "mean_error": np.abs(error).mean(axis=1).tolist(),
             "faults": {"lost": 1 if dropped_here and drop_counted else 0, "mux_slips": 0},
-            "SP1": 1.0 + 0.1 * cycle, "duration": ticks * DT,
+            "sp1": 1.0 + 0.1 * cycle, "duration_s": ticks * DT,
         }
         for topic, message, send in (
             ("/bench/trace", trace, log.trace),
@@ -160,9 +160,9 @@ def test_schemas_type_numbers_as_plottable_paths_and_accept_procedure_fields() -
     sample = jsonschema.Draft202012Validator(SCHEMAS["/bench/sample"])
     cycle = jsonschema.Draft202012Validator(SCHEMAS["/bench/cycle"])
     assert SCHEMAS["/bench/sample"]["properties"]["response"]["items"] == {"type": "number"}
-    ok = {"cycle": 0, "t": 1.0, "ticks": 10, "first_tick": 0, "verdict": "ok", "datum": [1, 2], "SP3": 0.5, "extra": "x"}
+    ok = {"cycle": 0, "t": 1.0, "ticks": 10, "first_tick": 0, "verdict": "ok", "datum": [1, 2], "sp3": 0.5, "extra": "x"}
     assert cycle.is_valid(ok)
-    assert not cycle.is_valid({**ok, "SP3": "fast"})
+    assert not cycle.is_valid({**ok, "sp3": "fast"})
     assert not sample.is_valid({"cycle": 0, "tick": -1, "t": 0.0, "command": [1], "response": [1]})
 
 
