@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from typing import Any
 
@@ -52,6 +53,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         default="command,response,error",
         help="command,response,error (any mix) | convergence | sp | model (default command,response,error)",
     )
+    plot.add_argument("--time", metavar="T0:T1", help="only this window of the series plots, s (e.g. 16:18)")
     plot.add_argument("--out", required=True, help="PNG file to write")
     command("compare", _compare, "A", "B")
     command("verify", _verify, "FILE")
@@ -167,11 +169,21 @@ def _export(args: argparse.Namespace) -> int:
 
 
 def _plot(args: argparse.Namespace) -> int:
+    from drivers.errors import BadValue
     from logs.plot import plot
     from logs.reader import RunReader
 
+    window = None
+    if args.time is not None:
+        try:
+            t0, t1 = (float(part) for part in args.time.split(":"))
+        except ValueError:
+            raise BadValue("--time", args.time, "T0:T1 in seconds, e.g. 16:18") from None
+        if not (math.isfinite(t0) and math.isfinite(t1) and t0 < t1):
+            raise BadValue("--time", args.time, "T0:T1 with finite T0 < T1")
+        window = (t0, t1)
     with RunReader(args.FILE) as reader:
-        path = plot(reader, args.out, args.what, args.cycle)
+        path = plot(reader, args.out, args.what, args.cycle, window)
     _emit(args, {"png": path}, path)
     return 0
 

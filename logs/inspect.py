@@ -152,8 +152,9 @@ class CycleSeries:
 
     ``command`` and ``response`` are codes, shape (axes, ticks), at ``t``. ``error`` (codes on
     the command scale, at ``error_t``) is the procedure's logged tracking error, or
-    ``command − response`` for a procedure that plays its command as the reference (no trace);
-    None where the log defines none (identify's open-loop test). ``reference`` and
+    ``command − response`` for a procedure that plays its command as the reference (no trace,
+    a ``peak_error`` in its summary: play, speed-up); None where the log defines none
+    (identify's open-loop test, a sweep's sine response). ``reference`` and
     ``reference_error`` are in engineering units (``reference_unit``) for a closed loop whose
     trace logs its reference (selftune: ``r``, ``r − y``).
     """
@@ -181,7 +182,8 @@ def _by_cycle(messages: list[dict[str, Any]]) -> dict[Any, list[dict[str, Any]]]
     return out
 
 
-def _one_cycle(samples: list[dict[str, Any]], traces: list[dict[str, Any]], interval_s: float) -> CycleSeries | None:
+def _one_cycle(samples: list[dict[str, Any]], traces: list[dict[str, Any]], summary: dict[str, Any],
+               interval_s: float) -> CycleSeries | None:
     table = columns(samples)
     if "t" not in table or table.get("command", np.empty(0)).ndim != 2 or table.get("response", np.empty(0)).ndim != 2:
         return None
@@ -200,7 +202,9 @@ def _one_cycle(samples: list[dict[str, Any]], traces: list[dict[str, Any]], inte
         error = np.asarray(trace["error"], dtype=float)
         if error.ndim == 2 and error.shape[0] == command.shape[0]:
             out.error, out.error_t = error, times(error.shape[1])
-    elif trace is None and command.shape == response.shape:
+    elif trace is None and "peak_error" in summary and command.shape == response.shape:
+        # A procedure that measures its tracking error (peak_error) without logging it plays
+        # its command as the reference (play, speed-up).
         out.error, out.error_t = command - response, t
     if trace is not None and isinstance(trace.get("r"), list) and isinstance(trace.get("y"), list):
         r, y = np.asarray(trace["r"], dtype=float), np.asarray(trace["y"], dtype=float)
@@ -224,7 +228,9 @@ def run_series(reader: RunReader, cycle: int | None = None) -> CycleSeries:
     interval = reader.run.get("interval_s")
     interval_s = float(interval) if isinstance(interval, (int, float)) and interval > 0 else 0.0
     numbers = [cycle] if cycle is not None else sorted(n for n in samples if isinstance(n, int))
-    parts = [part for n in numbers if (part := _one_cycle(samples.get(n, []), traces.get(n, []), interval_s))]
+    summaries = {c.get("cycle"): c for c in reader.cycles()}
+    parts = [part for n in numbers
+             if (part := _one_cycle(samples.get(n, []), traces.get(n, []), summaries.get(n, {}), interval_s))]
     if not parts:
         where = f"cycle {cycle}" if cycle is not None else str(reader.path)
         raise BadValue(f"{where} samples", "none logged", "a cycle with /bench/sample command and response")

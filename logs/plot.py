@@ -28,7 +28,7 @@ from matplotlib.figure import Figure  # noqa: E402
 from matplotlib.ticker import MaxNLocator  # noqa: E402
 
 from drivers.errors import BadValue  # noqa: E402
-from logs.inspect import SERIES, Axis, axes, cycle_summary, run_series  # noqa: E402
+from logs.inspect import SERIES, Axis, CycleSeries, axes, cycle_summary, run_series  # noqa: E402
 from logs.reader import RunReader  # noqa: E402
 from logs.schema import TOPIC_MODEL  # noqa: E402
 
@@ -36,16 +36,34 @@ KINDS = (*SERIES, "convergence", "sp", "model")
 """Every value ``--what`` accepts (series may be combined with commas)."""
 
 _DPI = 90
-_SP_RATIOS = ("sp3", "sp4", "sp5", "sp6")
 
 
-def plot(reader: RunReader, out: str | Path, what: str = "command,response,error", cycle: int | None = None) -> str:
-    """Draw one figure of ``reader`` into the PNG ``out``; returns its path.
+def plot(reader: RunReader, out: str | Path, what: str = "command,response,error", cycle: int | None = None,
+         window: tuple[float, float] | None = None) -> str:
+    """Draw one figure of ``reader`` (see :func:`draw`) into the PNG ``out``; returns its path.
+
+    Raises:
+        BadValue: as :func:`draw`, or ``out`` is a directory or in a directory that does not exist.
+    """
+    path = Path(out)
+    if path.is_dir():
+        raise BadValue("--out", str(path), "a PNG file to write (this is a directory)")
+    if not path.parent.is_dir():
+        raise BadValue("--out", str(path), "a file in an existing directory")
+    draw(reader, what, cycle, window).savefig(path, format="png")
+    return str(path)
+
+
+def draw(reader: RunReader, what: str = "command,response,error", cycle: int | None = None,
+         window: tuple[float, float] | None = None) -> Figure:
+    """One figure of ``reader``, titled.
 
     Args:
         what: ``command``/``response``/``error`` (comma-separated), ``convergence``, ``sp``
             or ``model``.
         cycle: the cycle for the series plots (all samples when None).
+        window: only ``(t0, t1)``, s, of the series plots (a PRBS record of thousands of
+            samples is a solid band otherwise).
 
     Raises:
         BadValue: an unknown kind, a missing cycle, or a log without what the kind needs.
@@ -57,6 +75,8 @@ def plot(reader: RunReader, out: str | Path, what: str = "command,response,error
         raise BadValue("--what", what, expected)
     if len(kinds) > 1 and not set(kinds) <= set(SERIES):
         raise BadValue("--what", what, "convergence, sp and model on their own")
+    if window is not None and not set(kinds) <= set(SERIES):
+        raise BadValue("--time", f"{window[0]:g}:{window[1]:g}", "a window of the command, response or error plots only")
     if kinds[0] == "convergence":
         figure, subject = _convergence(reader), "error per cycle"
     elif kinds[0] == "sp":
@@ -64,16 +84,10 @@ def plot(reader: RunReader, out: str | Path, what: str = "command,response,error
     elif kinds[0] == "model":
         figure, subject = _model(reader), "model estimate"
     else:
-        figure, drawn = _series(reader, kinds, cycle)
-        subject = ", ".join(drawn)
+        figure, drawn = _series(reader, kinds, cycle, window)
+        subject = ", ".join(drawn) + (f", t {window[0]:g}..{window[1]:g} s" if window else "")
     figure.suptitle(_title(reader, subject, cycle))
-    path = Path(out)
-    if path.is_dir():
-        raise BadValue("--out", str(path), "a PNG file to write (this is a directory)")
-    if not path.parent.is_dir():
-        raise BadValue("--out", str(path), "a file in an existing directory")
-    figure.savefig(path, format="png")
-    return str(path)
+    return figure
 
 
 def _title(reader: RunReader, subject: str, cycle: int | None) -> str:
@@ -92,9 +106,12 @@ def _figure(rows: int, cols: int = 1, width: float = 10.0, row_height: float = 2
     return Figure(figsize=(width, 0.9 + row_height * rows), dpi=_DPI, layout="constrained")
 
 
-def _series(reader: RunReader, kinds: list[str], cycle: int | None) -> tuple[Figure, list[str]]:
+def _series(reader: RunReader, kinds: list[str], cycle: int | None,
+            window: tuple[float, float] | None = None) -> tuple[Figure, list[str]]:
     """The series figure and the kinds drawn (``error`` only where the log defines one)."""
     data = run_series(reader, cycle)
+    if window is not None:
+        data = _within(data, window)
     has_error = data.error is not None or data.reference_error is not None
     if "error" in kinds and not has_error and kinds == ["error"]:
         raise BadValue("--what", "error", "series this log has: command, response (its procedure logs no error)")
@@ -115,6 +132,31 @@ def _series(reader: RunReader, kinds: list[str], cycle: int | None) -> tuple[Fig
     for panel in panels[-1]:
         panel.set_xlabel("t, s")
     return figure, [*left, *(["error"] if right else [])]
+
+
+def _within(data: CycleSeries, window: tuple[float, float]) -> CycleSeries:
+    """The part of ``data`` with ``t0 <= t <= t1``.
+
+    Raises:
+        BadValue: no sample falls in the window.
+    """
+    t0, t1 = window
+
+    def cut(t: np.ndarray | None, *series: np.ndarray | None) -> list[Any]:
+        if t is None:
+            return [None] * (1 + len(series))
+        keep = (t >= t0) & (t <= t1)
+        return [t[keep], *(None if x is None else x[..., keep] for x in series)]
+
+    keep = (data.t >= t0) & (data.t <= t1)
+    if not keep.any():
+        span = f"{np.nanmin(data.t):g}..{np.nanmax(data.t):g} s"
+        raise BadValue("--time", f"{t0:g}:{t1:g}", f"a window that holds samples (these run {span})")
+    t, command, response = cut(data.t, data.command, data.response)
+    error_t, error = cut(data.error_t, data.error)
+    reference_t, reference, reference_error = cut(data.reference_t, data.reference, data.reference_error)
+    return CycleSeries(t, command, response, error, error_t, reference, reference_error, reference_t,
+                       data.reference_unit)
 
 
 def _draw_signals(panel: Any, data: Any, row: int, axis: Axis, kinds: list[str]) -> None:
@@ -193,7 +235,8 @@ def _convergence(reader: RunReader) -> Figure:
             if j < values.shape[1]:
                 panel.plot(numbers, np.abs(axis.difference(values[:, j])), marker="o", label=key.replace("_", " "))
         if j < bounds.size and bounds[j] > 0:
-            panel.axhline(abs(float(axis.difference(bounds[j]))), color="grey", linestyle="--", label="bound")
+            panel.axhline(abs(float(axis.difference(bounds[j]))), color="grey", linestyle="--",
+                          label="error bound (tested at each datum point)")
         panel.set_ylabel(f"{axis.name} |error|, {axis.command_unit}")
         if all(np.all(np.abs(v[:, j][np.isfinite(v[:, j])]) > 0) for v in found.values() if j < v.shape[1]):
             panel.set_yscale("log")
@@ -211,38 +254,47 @@ def _sp(reader: RunReader) -> Figure:
     count = max(values.shape[1] for key, values in found.items() if key in ("sp1", "sp2")) if (
         "sp1" in found or "sp2" in found) else 1
     axis_list = axes(reader, count)
-    figure = _figure(3, row_height=2.3)
-    top, middle, bottom = figure.subplots(3, 1, sharex=True)
+    figure = _figure(4, row_height=2.0)
+    top, middle, ratios, shape = figure.subplots(4, 1, sharex=True)
     duration = found.get("duration_s", found.get("duration"))
     if duration is not None:
         top.plot(numbers, duration[:, 0], marker="o", color="k")
-    top.set_ylabel("cycle duration, s")
+    result = reader.result or {}
+    chosen = result.get("chosen_duration")
+    if isinstance(chosen, (int, float)):
+        top.axhline(chosen, color="C2", linestyle="--", label=f"chosen {chosen:g} s ({result.get('stop_reason', '?')})")
+        _legend(top, loc="upper right", fontsize="small")
+    top.set_ylabel("duration, s")
     top.set_title("segment duration", fontsize="medium", loc="left")
     for key, style in (("sp1", "-"), ("sp2", "--")):
         if key in found:
             for j, axis in enumerate(axis_list[: found[key].shape[1]]):
                 middle.plot(numbers, np.abs(axis.difference(found[key][:, j])), marker="o", linestyle=style,
                             color=f"C{j}", label=f"{key.upper()} {axis.name}, {axis.command_unit}")
-    middle.set_ylabel("|error| (axis units)")
-    middle.set_title("SP1 peak and SP2 mean tracking error", fontsize="medium", loc="left")
-    for i, key in enumerate(_SP_RATIOS):
+    middle.set_ylabel("|error|")
+    middle.set_title("SP1 peak (solid) and SP2 mean (dashed) tracking error", fontsize="medium", loc="left")
+    for key, panel in (("sp3", ratios), ("sp4", ratios), ("sp5", ratios), ("sp6", shape)):
         if key not in found:
             continue
         values = found[key]
         for j in range(values.shape[1]):
-            name = key.upper() if values.shape[1] == 1 else f"{key.upper()} {axis_list[j].name if j < len(axis_list) else j}"
-            bottom.plot(numbers, values[:, j], marker="os^D"[i], linestyle="-", color=f"C{j if values.shape[1] > 1 else 3}",
-                        alpha=0.85, label=name)
-    bottom.axhline(1.0, color="grey", linewidth=0.6)
-    bottom.set_ylabel("ratio")
-    bottom.set_title("SP3, SP4 (per axis), SP5 (all axes), SP6 velocity shape factor; 1 = no saturation",
+            per_axis = values.shape[1] > 1
+            name = f"{key.upper()} {axis_list[j].name}" if per_axis and j < len(axis_list) else key.upper()
+            panel.plot(numbers, values[:, j], marker={"sp3": "o", "sp4": "s", "sp5": "^", "sp6": "D"}[key],
+                       linestyle=":" if key == "sp3" else "-", color=f"C{j}" if per_axis else "k", label=name)
+    ratios.set_ylabel("ratio")
+    ratios.set_title("SP3 (per axis, from cycle 1), SP4 (running mean, from cycle 2), SP5 (all axes)",
                      fontsize="medium", loc="left")
-    for panel in (top, middle, bottom):
+    shape.set_ylabel("ratio")
+    shape.set_title("SP6 velocity shape factor (1: the response keeps the law's shape)", fontsize="medium", loc="left")
+    for panel in (top, middle, ratios, shape):
         panel.grid(True, alpha=0.3)
-    for panel in (middle, bottom):
+    for panel in (ratios, shape):
+        panel.axhline(1.0, color="grey", linewidth=0.6)
+    for panel in (middle, ratios, shape):
         _legend(panel, loc="center left", bbox_to_anchor=(1.0, 0.5), fontsize="x-small")
-    bottom.set_xlabel("cycle")
-    bottom.xaxis.set_major_locator(MaxNLocator(integer=True))
+    shape.set_xlabel("cycle")
+    shape.xaxis.set_major_locator(MaxNLocator(integer=True))
     return figure
 
 
