@@ -64,7 +64,9 @@ def test_logging_rate_counts_samples_in_a_finished_log(tmp_path):
     with RunReader(tmp_path / "logging.mcap") as log:
         samples = log.samples()
         assert len(samples["tick"]) == 300 and samples["adc"].shape == (300, 3)
-        assert log.result == {"verdict": "ok"}
+        # The measurement logs one cycle's samples without a summary: the writer closes it.
+        assert log.result == {"verdict": "ok", "cycles_logged": 1}
+        assert [c["verdict"] for c in log.cycles()] == ["interrupted"]
 
 
 def test_perf_over_gpib_reports_can_beside_it(capsys):
