@@ -16,14 +16,15 @@ import sys
 from typing import Any
 
 _HELP = {
-    "info": "run metadata, topics, message counts, duration and result",
+    "info": "run metadata, topics, message counts, duration, result and damage (exit 1 if damaged)",
     "cycles": "one row per cycle: the per-cycle summary and faults",
     "show": "one cycle's summary, series statistics and events",
     "export": "write samples, cycles and traces as CSV or NPZ",
     "plot": "draw a PNG (series of a cycle, convergence, SP1..SP6, model)",
     "compare": "two runs side by side, per cycle and overall",
     "verify": "check CRCs, schemas, tick continuity and cycle count (exit 1 on any problem)",
-    "recover": "rewrite an unfinished log with a summary, keeping every completed cycle",
+    "recover": "rewrite an unfinished or damaged log with a summary, keeping every intact cycle "
+    "(exit 1 if anything was lost)",
 }
 
 

@@ -76,7 +76,8 @@ def draw(reader: RunReader, what: str = "command,response,error", cycle: int | N
     if len(kinds) > 1 and not set(kinds) <= set(SERIES):
         raise BadValue("--what", what, "convergence, sp and model on their own")
     if window is not None and not set(kinds) <= set(SERIES):
-        raise BadValue("--time", f"{window[0]:g}:{window[1]:g}", "a window of the command, response or error plots only")
+        raise BadValue("--time", f"{window[0]:g}:{window[1]:g}",
+                       "a window of the command, response or error plots only")
     if kinds[0] == "convergence":
         figure, subject = _convergence(reader), "error per cycle"
     elif kinds[0] == "sp":

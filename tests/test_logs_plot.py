@@ -160,3 +160,17 @@ def test_compare_shows_only_what_differs(logs, tmp_path, capsys) -> None:
     text = capsys.readouterr().out
     assert "run.parameters.gain: A [0.9] | B [0.5]" in text and "run.parameters.motion" not in text
     assert "run.versions" not in text
+
+
+def test_a_time_window_draws_only_those_seconds(logs, tmp_path, capsys) -> None:
+    with RunReader(logs["identify"]) as reader:
+        figure = draw(reader, "command,response", 1, (16.0, 17.0))
+        t = reader.samples(1)["t"]
+    (panel,) = figure.axes
+    x = panel.get_lines()[0].get_xdata()
+    np.testing.assert_array_equal(x, t[(t >= 16.0) & (t <= 17.0)])
+    assert figure._suptitle.get_text().endswith("t 16..17 s")
+    for window, message in (("1:2", "a window that holds samples"), ("2:1", "finite T0 < T1"), ("a:b", "T0:T1")):
+        assert main(["logs", "plot", str(logs["identify"]), "--cycle", "1", "--time", window,
+                     "--out", str(tmp_path / "w.png")]) == 2
+        assert message in capsys.readouterr().err
