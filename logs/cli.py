@@ -1,25 +1,30 @@
 """``bench logs info|cycles|show|export|plot|compare|verify|recover`` (SPEC §8, §10).
 
 Every command reads run logs only and takes ``--json`` for one JSON document on stdout.
-Exit codes: 0 success; 1 ``verify`` found problems; 2 bad input (raised as
-:class:`drivers.errors.BadValue` and printed by ``bench.cli.main``).
+Exit codes: 0 success; 1 ``verify`` found problems, ``recover`` could not keep everything,
+or ``info``/``cycles`` read a damaged file (what they show is what could be read, and
+stderr says what could not); 2 bad input (raised as :class:`drivers.errors.BadValue` and
+printed by ``bench.cli.main``).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
+import sys
 from typing import Any
 
 _HELP = {
-    "info": "run metadata, topics, message counts, duration and result",
+    "info": "run metadata, topics, message counts, duration, result and damage (exit 1 if damaged)",
     "cycles": "one row per cycle: the per-cycle summary and faults",
     "show": "one cycle's summary, series statistics and events",
     "export": "write samples, cycles and traces as CSV or NPZ",
     "plot": "draw a PNG (series of a cycle, convergence, SP1..SP6, model)",
     "compare": "two runs side by side, per cycle and overall",
     "verify": "check CRCs, schemas, tick continuity and cycle count (exit 1 on any problem)",
-    "recover": "rewrite an unfinished log with a summary, keeping every completed cycle",
+    "recover": "rewrite an unfinished or damaged log with a summary, keeping every intact cycle "
+    "(exit 1 if anything was lost)",
 }
 
 
@@ -49,6 +54,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         default="command,response,error",
         help="command,response,error (any mix) | convergence | sp | model (default command,response,error)",
     )
+    plot.add_argument("--time", metavar="T0:T1", help="only this window of the series plots, s (e.g. 16:18)")
     plot.add_argument("--out", required=True, help="PNG file to write")
     command("compare", _compare, "A", "B")
     command("verify", _verify, "FILE")
@@ -71,16 +77,24 @@ def _fmt(value: Any) -> str:
     return "-" if value is None else str(value)
 
 
+def _short(value: Any) -> str:
+    """A value for one line of text: a long list or table by its size (``--json`` has it whole)."""
+    shown = _fmt(value)
+    if len(shown) <= 60:
+        return shown
+    return f"({len(value)} values)" if isinstance(value, (list, dict)) else shown[:57] + "…"
+
+
 def _info(args: argparse.Namespace) -> int:
     from logs.inspect import info
     from logs.reader import RunReader
 
     with RunReader(args.FILE) as reader:
         doc = info(reader)
-    lines = [
-        f"{doc['path']}  ({doc['size_bytes']} bytes, {'finished' if doc['finished'] else 'UNFINISHED'})",
-    ]
-    if not doc["finished"]:
+    state = "DAMAGED" if doc["damage"] else "finished" if doc["finished"] else "UNFINISHED"
+    lines = [f"{doc['path']}  ({doc['size_bytes']} bytes, {state})"]
+    lines += [f"  damaged: {text}" for text in doc["damage"]]
+    if not doc["finished"] and not doc["damage"]:
         lines.append(f"  unfinished: {doc['unfinished_reason']}")
     lines.append(f"  start {doc['start']}, duration {doc['duration_s']:.3f} s, {doc['messages']} messages")
     for key, value in doc["run"].items():
@@ -95,15 +109,27 @@ def _info(args: argparse.Namespace) -> int:
         name, media, size = attachment["name"], attachment["media_type"], attachment["size_bytes"]
         lines.append(f"  attachment {name} ({media}, {size} bytes)")
     _emit(args, doc, "\n".join(lines))
-    return 0
+    return 1 if doc["damage"] else 0
+
+
+def _damaged(path: str, found: list[str]) -> int:
+    """Say on stderr that a log is damaged (what was shown is what could be read): exit 1."""
+    if not found:
+        return 0
+    print(f"bench: {path} is damaged; shown is what could be read (`bench logs recover` keeps every intact cycle):",
+          file=sys.stderr)
+    for text in found:
+        print(f"  {text}", file=sys.stderr)
+    return 1
 
 
 def _cycles(args: argparse.Namespace) -> int:
-    from logs.inspect import cycles
+    from logs.inspect import cycles, damage
     from logs.reader import RunReader
 
     with RunReader(args.FILE) as reader:
         rows = cycles(reader)
+        found = damage(reader)
     fixed = ["cycle", "ticks", "verdict", "peak_error", "mean_error", "faults"]
     lines = ["  ".join(f"{name:<12}" for name in fixed) + "  other"]
     for row in rows:
@@ -113,9 +139,9 @@ def _cycles(args: argparse.Namespace) -> int:
             shown["faults"] = f"{len(row['faults'])} fault(s)"
         lines.append("  ".join(f"{_fmt(shown.get(name)):<12}" for name in fixed) + "  " + _fmt(other))
     if not rows:
-        lines.append("(no completed cycles)")
+        lines.append("(no completed cycles)" if not found else "(no readable cycles)")
     _emit(args, rows, "\n".join(lines))
-    return 0
+    return _damaged(args.FILE, found)
 
 
 def _show(args: argparse.Namespace) -> int:
@@ -144,11 +170,21 @@ def _export(args: argparse.Namespace) -> int:
 
 
 def _plot(args: argparse.Namespace) -> int:
+    from drivers.errors import BadValue
     from logs.plot import plot
     from logs.reader import RunReader
 
+    window = None
+    if args.time is not None:
+        try:
+            t0, t1 = (float(part) for part in args.time.split(":"))
+        except ValueError:
+            raise BadValue("--time", args.time, "T0:T1 in seconds, e.g. 16:18") from None
+        if not (math.isfinite(t0) and math.isfinite(t1) and t0 < t1):
+            raise BadValue("--time", args.time, "T0:T1 with finite T0 < T1")
+        window = (t0, t1)
     with RunReader(args.FILE) as reader:
-        path = plot(reader, args.out, args.what, args.cycle)
+        path = plot(reader, args.out, args.what, args.cycle, window)
     _emit(args, {"png": path}, path)
     return 0
 
@@ -160,8 +196,12 @@ def _compare(args: argparse.Namespace) -> int:
     with RunReader(args.A) as a, RunReader(args.B) as b:
         doc = compare(a, b)
     lines = [f"A {doc['a']}", f"B {doc['b']}"]
-    for key, pair in doc["run_differences"].items():
-        lines.append(f"  run.{key}: A {_fmt(pair['a'])} | B {_fmt(pair['b'])}")
+    for section in ("run", "result"):
+        differences = doc[f"{section}_differences"]
+        if not differences:
+            lines.append(f"  {section}: the same")
+        for key, pair in differences.items():
+            lines.append(f"  {section}.{key}: A {_short(pair['a'])} | B {_short(pair['b'])}")
     lines.append(f"{'cycle':<6} {'A peak_error':<24} {'B peak_error':<24} change")
     for row in doc["cycles"]:
         peak_a = _fmt((row["a"] or {}).get("peak_error"))
@@ -196,11 +236,19 @@ def _recover(args: argparse.Namespace) -> int:
     from logs.recover import recover
 
     doc = recover(args.IN, args.OUT)
-    text = (
-        f"{doc['target']}: {doc['cycles']} completed cycles, {doc['messages_kept']} messages kept, "
-        f"{doc['messages_dropped']} of the unfinished cycle dropped"
-        + (f" (source was cut short: {doc['reason']})" if doc["reason"] else " (source was already finished)")
-    )
-    _emit(args, doc, text)
-    return 0
+    lines = [
+        f"{doc['target']}: {doc['cycles']} cycles kept, {doc['messages_kept']} messages kept, "
+        f"{doc['messages_dropped']} dropped"
+        + (f" (source not finished: {doc['reason']})" if doc["reason"] else " (source was finished)")
+    ]
+    if doc["lost_cycles"]:
+        lines.append(f"  lost cycles: {_fmt(doc['lost_cycles'])}")
+    lines += [f"  stepped over {damage}" for damage in doc["damage"]]
+    if doc["result_lost"]:
+        lines.append("  the run's result record was lost: the new one says the log was recovered")
+    if doc["attachments_lost"]:
+        lines.append(f"  damaged attachments left out: {', '.join(doc['attachments_lost'])}")
+    lines.append("  something was lost (exit 1)" if doc["lost"] else "  nothing was lost")
+    _emit(args, doc, "\n".join(lines))
+    return 1 if doc["lost"] else 0
 

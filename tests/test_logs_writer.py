@@ -88,7 +88,7 @@ def write_run(
             "cycle": cycle, "t": t_end, "ticks": ticks, "first_tick": first_tick, "verdict": "ok",
             "peak_error": np.abs(error).max(axis=1).tolist(), "mean_error": np.abs(error).mean(axis=1).tolist(),
             "faults": {"lost": 1 if dropped_here and drop_counted else 0, "mux_slips": 0},
-            "SP1": 1.0 + 0.1 * cycle, "duration": ticks * DT,
+            "sp1": 1.0 + 0.1 * cycle, "duration_s": ticks * DT,
         }
         for topic, message, send in (
             ("/bench/trace", trace, log.trace),
@@ -160,9 +160,9 @@ def test_schemas_type_numbers_as_plottable_paths_and_accept_procedure_fields() -
     sample = jsonschema.Draft202012Validator(SCHEMAS["/bench/sample"])
     cycle = jsonschema.Draft202012Validator(SCHEMAS["/bench/cycle"])
     assert SCHEMAS["/bench/sample"]["properties"]["response"]["items"] == {"type": "number"}
-    ok = {"cycle": 0, "t": 1.0, "ticks": 10, "first_tick": 0, "verdict": "ok", "datum": [1, 2], "SP3": 0.5, "extra": "x"}
+    ok = {"cycle": 0, "t": 1.0, "ticks": 10, "first_tick": 0, "verdict": "ok", "datum": [1, 2], "sp3": 0.5, "extra": "x"}
     assert cycle.is_valid(ok)
-    assert not cycle.is_valid({**ok, "SP3": "fast"})
+    assert not cycle.is_valid({**ok, "sp3": "fast"})
     assert not sample.is_valid({"cycle": 0, "tick": -1, "t": 0.0, "command": [1], "response": [1]})
 
 
@@ -218,8 +218,11 @@ def test_close_in_a_finally_after_a_failure_still_finishes_the_file(tmp_path: Pa
     with pytest.raises(LogWriteError, match="closed"):
         log.sample({"cycle": 0, "tick": 1, "t": 0.01, "command": [1], "response": [1]})
     with RunReader(path) as reader:
-        assert reader.finished and reader.result == {"verdict": "aborted"}
+        # The cycle in progress is closed with a summary saying so, and the result counts it.
+        assert reader.finished and reader.result == {"verdict": "aborted", "cycles_logged": 1}
         assert reader.counts()["/bench/sample"] == 1
+        (summary,) = reader.cycles()
+        assert summary["verdict"] == "interrupted" and summary["ticks"] == 1
 
 
 def test_numpy_values_are_logged_and_non_finite_numbers_become_null(tmp_path: Path) -> None:
