@@ -11,28 +11,24 @@ bus exactly as hardware would.
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
-
-from drivers.errors import BadValue, BenchError, FrameLost, LinkTimeout, MuxSlip, ProfileError, RigFault
-from drivers.interface import CanInterface, StreamResult
+from drivers.errors import BadValue, BenchError, FrameLost, LinkTimeout, MuxSlip, NodeInUse, ProfileError, RigFault
+from drivers.face import InterfaceBase, StreamResult
+from drivers.interface import CanInterface
 from drivers.profile import RigProfile
 from drivers.scan import Scan
-from drivers.transports import open_bus, schemes
+from drivers.transports import open_bus, open_interface, schemes
 
-if TYPE_CHECKING:
-    from drivers.gpib import GpibInterface
-
-__all__ = ["connect", "CanInterface", "Scan", "StreamResult", "RigProfile", "BenchError", "BadValue",
-           "ProfileError", "LinkTimeout", "FrameLost", "MuxSlip", "RigFault", "open_bus", "schemes"]
+__all__ = ["connect", "InterfaceBase", "CanInterface", "Scan", "StreamResult", "RigProfile", "BenchError",
+           "BadValue", "ProfileError", "LinkTimeout", "FrameLost", "MuxSlip", "RigFault", "NodeInUse", "open_bus",
+           "schemes"]
 
 
-def connect(url: str, profile: RigProfile, node: int = 1, timeout_s: float = 0.5) -> "CanInterface | GpibInterface":
+def connect(url: str, profile: RigProfile, node: int = 1, timeout_s: float = 0.5) -> InterfaceBase:
     """Open the node behind a transport URL (``virtual[:CH]``, ``socketcan:IF``, ``udp_multicast:GROUP``,
-    ``gpib:SERIAL_URL[?addr=N]``).
+    ``gpib:SERIAL_URL[?addr=N]``); the scheme picks the link (`drivers.transports`).
 
-    A ``gpib:`` URL (``gpib:socket://127.0.0.1:1234?addr=5`` or ``gpib:/dev/pts/3?addr=5``, see
-    `drivers.transports.gpib`) returns a `drivers.gpib.GpibInterface` with the same face; there the
-    GPIB address chooses the instrument and ``node`` is not used.
+    Every link offers the same face (`drivers.face.InterfaceBase`). On ``gpib:`` the GPIB
+    address in the URL chooses the instrument and ``node`` is not used.
 
     Args:
         url: the transport URL.
@@ -40,9 +36,4 @@ def connect(url: str, profile: RigProfile, node: int = 1, timeout_s: float = 0.5
         node: node id 1..15 (CAN transports).
         timeout_s: how long a silent link is tolerated, s.
     """
-    scheme, _, spec = url.partition(":")
-    if scheme == "gpib":
-        from drivers import gpib  # imported here: only GPIB users need the serial stack
-
-        return gpib.connect(spec, profile, timeout_s=timeout_s)
-    return CanInterface(open_bus(url), profile, node=node, timeout_s=timeout_s, url=url)
+    return open_interface(url, profile, node=node, timeout_s=timeout_s)

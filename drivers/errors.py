@@ -72,3 +72,16 @@ class RigFault(BenchError):
     def __init__(self, reason: str, code: int | None = None) -> None:
         self.reason, self.code = reason, code
         super().__init__(reason if code is None else f"{reason} (code {code})")
+
+
+class NodeInUse(RigFault):
+    """Another bench owns the node (SPEC §14): it refused a configuring command of this one.
+
+    Args:
+        node: the node id.
+        owner: the owner's session id (what its command frames carry).
+    """
+
+    def __init__(self, node: int, owner: int) -> None:
+        self.node, self.owner = node, owner
+        super().__init__(f"node {node} is in use by another bench (session {owner:#06x})")

@@ -39,6 +39,18 @@ class Opcode(enum.IntEnum):
     WATCHDOG = 8
     STATUS = 9
     DAC_READ = 10
+    RELEASE = 11
+
+
+CONFIGURING = frozenset({Opcode.RESET, Opcode.CLOCK_CFG, Opcode.CLOCK_START, Opcode.CLOCK_STOP, Opcode.MUX_CFG,
+                         Opcode.DAC_SAFE, Opcode.WATCHDOG, Opcode.RELEASE})
+"""Commands only the node's owner may send (node ownership, drivers/README.md); the rest only read."""
+REFUSED = 0
+"""``RespOpcode`` of the answer to a configuring command from a bench that does not own the node."""
+NO_SESSION = 0
+"""The ``Session`` of a sender that claims nothing (a third-party tool)."""
+OWNER_LEASE_S = 3.0
+"""An owner heard from neither by command nor by DAC frame for this long is taken as lost, s."""
 
 
 class Status(enum.IntEnum):
@@ -49,6 +61,7 @@ class Status(enum.IntEnum):
     BAD_ARGUMENT = 2
     WRONG_STATE = 3
     FAULT = 4
+    IN_USE = 5
 
 
 class NodeState(enum.IntEnum):

@@ -1,14 +1,19 @@
-"""The analogue interface over IEEE-488: the Python face of SPEC §3.2 on a Prologix-style link.
+"""The analogue interface over IEEE-488: the GPIB backend of the face (SPEC §3.2, `drivers.face`).
 
-`GpibInterface` offers what `CanInterface` offers — ``system``, ``dac``, ``mux``, ``clock``,
-``exchange``, ``stream``, counters, the same typed errors — speaking the SCPI command set of
-``virtual_rig.scpi_rig`` (the same set a hardware node with a GPIB port would implement).
+`GpibInterface` implements the face's hooks — the ``system``, ``dac``, ``mux`` and ``clock``
+devices, ``exchange`` and ``stream`` are `drivers.face.InterfaceBase`'s, as for CAN —
+speaking the SCPI command set of ``virtual_rig.scpi_rig`` (the same set a hardware node with
+a GPIB port would implement).
 
 A tick is one program message and one response: ``DAC:CODE …;:CLOCK:STEP;:ADC:SCAN?``.
-Streaming packs ``window`` ticks into one message. Control commands are checked by appending
-``SYST:ERR?`` to their message, so an instrument error becomes a typed error at once. The REF
-check (MUX slip), ratiometric correction and tick sequence are checked here, on raw codes, as
-`CanInterface` does for CAN.
+Streaming packs ``window`` ticks into one message. The REF check (MUX slip), ratiometric
+correction and tick sequence are checked here, on raw codes, as `CanInterface` does for CAN.
+
+The instrument's error queue is shared by every client of the instrument, so an error is
+blamed on a command of this bench only when that command caused it: connecting drains what
+others left (`GpibInterface.stale_errors`) and clears it (``*CLS``), and every control
+command is sent as ``*CLS;COMMAND;:SYST:ERR?`` — one program message, which the instrument
+runs whole — so the error read back is the command's own.
 
     >>> iface = drivers.connect("gpib:socket://127.0.0.1:1234?addr=5", profile)
 """
@@ -17,113 +22,20 @@ from __future__ import annotations
 
 import re
 import time
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable
 
 import numpy as np
 
 from drivers.errors import BadValue, BenchError, FrameLost, MuxSlip, RigFault
+from drivers.face import Heartbeat, Identity, InterfaceBase, StreamResult
 from drivers.frames import ClockMode, NodeState
-from drivers.face import Identity, InterfaceBase, check_clock
-from drivers.interface import Heartbeat, StreamResult, check_codes
 from drivers.profile import RigProfile
 from drivers.scan import Scan
 from drivers.transports.gpib import GpibDevice, PrologixPort, block_payload, parse_url, split_units
 
 _ERROR = re.compile(rb'^([+-]?\d+),"(.*)"$', re.S)
 _STEP = ";:CLOCK:STEP;:ADC:SCAN?"
-
-
-class _Device:
-    def __init__(self, iface: "GpibInterface") -> None:
-        self._iface = iface
-
-
-class System(_Device):
-    """SYSTEM: identify, reset, status, watchdog, safe state."""
-
-    def identify(self) -> Identity:
-        """Ask the node who it is (``SYST:NODE?``)."""
-        fields = self._iface.command("SYST:NODE?").split(",")
-        try:
-            protocol, node, dacs, crc = (int(f) for f in fields)
-        except ValueError:
-            raise RigFault(f"unreadable SYST:NODE? answer {','.join(fields)!r}") from None
-        return Identity(protocol, node, dacs, crc)
-
-    def reset(self) -> None:
-        """``*RST``: clock stopped, DACs safe, clock settings and data format back to defaults."""
-        iface = self._iface
-        iface.command("*RST")
-        iface._tick = None
-        iface.interval_s, iface.mode = iface.profile.sample_interval_s, ClockMode.LOCKSTEP
-        iface._set_format()
-
-    def status(self) -> tuple[NodeState, int]:
-        """(state, tick) of the node."""
-        hb = self._iface._read_status()
-        return hb.state, hb.tick
-
-    def watchdog(self, ticks: int) -> None:
-        """In realtime mode, DACs go safe after ``ticks`` ticks without a DAC update (0 = off)."""
-        if isinstance(ticks, bool) or not isinstance(ticks, int) or not 0 <= ticks <= 0xFFFF:
-            raise BadValue("watchdog ticks", ticks, "0..65535")
-        self._iface.command(f"SYST:WATC {ticks}")
-
-    def safe(self) -> None:
-        """Every DAC to its safe code now."""
-        self._iface.command("SYST:SAFE")
-
-
-class Dac(_Device):
-    """DAC: four 12-bit outputs latched on the next tick."""
-
-    def write(self, codes: Sequence[int]) -> Scan:
-        """Latch ``codes`` on the next tick; returns that tick's scan (same as ``exchange``)."""
-        return self._iface.exchange(codes)
-
-    def read(self) -> tuple[int, int, int, int]:
-        """The codes the node is outputting now."""
-        text = self._iface.command("DAC:CODE?")
-        try:
-            c0, c1, c2, c3 = (int(f) for f in text.split(","))
-        except ValueError:
-            raise RigFault(f"unreadable DAC:CODE? answer {text!r}") from None
-        return c0, c1, c2, c3
-
-
-class Mux(_Device):
-    """ADC + MUX: the scan list. The instrument always converts REF in slot 0."""
-
-    def configure(self, channels: Iterable[int | str]) -> list[int]:
-        """Scan ``channels`` (MUX inputs or profile names) after REF; returns the slot list."""
-        iface = self._iface
-        slots = iface._scan_list(channels)
-        iface.command("MUX:SCAN " + ",".join(map(str, slots[1:])))
-        iface._use_slots(slots)
-        return slots
-
-
-class Clock(_Device):
-    """CLOCK: sample interval, mode, start/stop."""
-
-    def configure(self, interval_s: float, mode: str = "lockstep") -> None:
-        """Set the interval (100 µs .. 1 s, 1 µs resolution) and ``"lockstep"`` or ``"realtime"``."""
-        us, clock_mode = check_clock(interval_s, mode)
-        self._iface.command(f"CLOCK:INT {us / 1e6:.6f};:CLOCK:MODE {clock_mode.name}")
-        self._iface.interval_s, self._iface.mode = us / 1e6, clock_mode
-
-    def start(self) -> Scan:
-        """Start ticking; returns the scan of tick 0."""
-        iface = self._iface
-        iface._tick = None
-        answer = iface.command("CLOCK:STAR;:ADC:SCAN?", raw=True)
-        iface._tick = 0
-        return iface._deliver(answer, 0)
-
-    def stop(self) -> None:
-        """Stop ticking."""
-        self._iface.command("CLOCK:STOP")
-        self._iface._tick = None
+_QUEUE_DEPTH = 32  # the most stale errors read at connect: more than any instrument's queue holds
 
 
 class GpibInterface(InterfaceBase):
@@ -143,10 +55,11 @@ class GpibInterface(InterfaceBase):
         super().__init__(profile, url)
         self.device, self.timeout_s = device, timeout_s
         self.binary, self._owns_port = binary, owns_port
-        self.system, self.dac, self.mux, self.clock = System(self), Dac(self), Mux(self), Clock(self)
         self.heartbeat: Heartbeat | None = None
         """The newest ``SYST:STAT?`` answer (GPIB has no unsolicited heartbeat; see `poll`)."""
         self._last_answer = time.perf_counter()
+        self.stale_errors: list[str] = self._drain_stale_errors()
+        """Errors other clients had left in the instrument's queue at connect (``code,"message"``)."""
         self._set_format()
 
     # --- lifetime -------------------------------------------------------------------------
@@ -167,16 +80,70 @@ class GpibInterface(InterfaceBase):
         """
         self._read_status()
 
-    def exchange(self, codes: Sequence[int]) -> Scan:
-        """Latch ``codes`` for the next tick and return the scan that answers it.
+    def command(self, text: str, raw: bool = False) -> str | bytes:
+        """Send SCPI ``text`` as ``*CLS;TEXT;:SYST:ERR?``; returns the first answer ('' when none).
+
+        The ``*CLS`` in the same program message empties the shared error queue first, so the
+        error read back can only be ``text``'s own.
 
         Raises:
-            MuxSlip: slot 0 did not read REF (the MUX was resynchronised).
-            FrameLost: the instrument lost that tick's scan.
-            LinkTimeout, RigFault: the instrument is silent or refused.
+            BadValue: the instrument rejected a parameter (SCPI -104/-108/-109, -220..-229 but -221).
+            FrameLost: the instrument lost a scan (-230).
+            RigFault: any other instrument error (the code is SCPI's).
+            LinkTimeout: no answer within ``timeout_s``.
         """
-        self._check_running()
-        codes = check_codes(codes)
+        units = split_units(self._ask(f"*CLS;{text};:SYST:ERR?"))
+        self._raise_queued(units[-1], text)
+        first = units[0] if len(units) > 1 else b""
+        return first if raw else first.decode("ascii", errors="replace")
+
+    # --- the face's hooks -------------------------------------------------------------------
+    def _identify_internal(self) -> Identity:
+        fields = self.command("SYST:NODE?").split(",")
+        try:
+            protocol, node, dacs, crc = (int(f) for f in fields)
+        except ValueError:
+            raise RigFault(f"unreadable SYST:NODE? answer {','.join(fields)!r}") from None
+        return Identity(protocol, node, dacs, crc)
+
+    def _reset_internal(self) -> None:
+        """``*RST``: clock stopped, DACs safe, clock settings and data format back to defaults."""
+        self.command("*RST")
+        self.interval_s, self.mode = self.profile.sample_interval_s, ClockMode.LOCKSTEP
+        self._set_format()
+
+    def _status_internal(self) -> tuple[NodeState, int]:
+        hb = self._read_status()
+        return hb.state, hb.tick
+
+    def _watchdog_internal(self, ticks: int) -> None:
+        self.command(f"SYST:WATC {ticks}")
+
+    def _safe_internal(self) -> None:
+        self.command("SYST:SAFE")
+
+    def _dac_read_internal(self) -> tuple[int, int, int, int]:
+        text = self.command("DAC:CODE?")
+        try:
+            c0, c1, c2, c3 = (int(f) for f in text.split(","))
+        except ValueError:
+            raise RigFault(f"unreadable DAC:CODE? answer {text!r}") from None
+        return c0, c1, c2, c3
+
+    def _mux_internal(self, slots: list[int]) -> None:
+        """The instrument always converts REF in slot 0: only the inputs after it are sent."""
+        self.command("MUX:SCAN " + ",".join(map(str, slots[1:])))
+
+    def _clock_cfg_internal(self, interval_us: int, mode: ClockMode) -> None:
+        self.command(f"CLOCK:INT {interval_us / 1e6:.6f};:CLOCK:MODE {mode.name}")
+
+    def _clock_start_internal(self) -> Scan:
+        return self._deliver(self.command("CLOCK:STAR;:ADC:SCAN?", raw=True), 0)
+
+    def _clock_stop_internal(self) -> None:
+        self.command("CLOCK:STOP")
+
+    def _exchange_internal(self, codes: tuple[int, int, int, int]) -> Scan:
         tick = self._tick + 1
         self._tick = tick
         answer = self._ask(f"DAC:CODE {codes[0]},{codes[1]},{codes[2]},{codes[3]}{_STEP}")
@@ -186,17 +153,9 @@ class GpibInterface(InterfaceBase):
             self._resync()
             raise
 
-    def stream(self, table: np.ndarray | Sequence[Sequence[int]], window: int = 8,
-               abort: Callable[[], bool] | None = None) -> StreamResult:
-        """Play an open-loop ``table`` (rows of codes), ``window`` ticks per GPIB message.
-
-        A failure on one tick (slip, loss) does not stop the stream: its entry is ``None`` and
-        the error is listed in ``faults``. When ``abort()`` turns true no further message is sent.
-        """
-        self._check_running()
-        rows = [check_codes(row, f"table row {i}") for i, row in enumerate(np.asarray(table).tolist())]
-        if isinstance(window, bool) or not isinstance(window, int) or window < 1:
-            raise BadValue("stream window", window, "at least 1")
+    def _stream_internal(self, rows: list[tuple[int, int, int, int]], window: int,
+                         abort: Callable[[], bool] | None) -> StreamResult:
+        """``window`` ticks per GPIB message; when ``abort()`` turns true no further message is sent."""
         out: list[Scan | None] = [None] * len(rows)
         faults: list[BenchError] = []
         for first in range(0, len(rows), window):
@@ -221,21 +180,27 @@ class GpibInterface(InterfaceBase):
                 self._resync()
         return StreamResult(out, faults)
 
-    def command(self, text: str, raw: bool = False) -> str | bytes:
-        """Send SCPI ``text`` followed by ``SYST:ERR?``; returns the first answer ('' when none).
+    # --- internals ------------------------------------------------------------------------
+    def _drain_stale_errors(self) -> list[str]:
+        """Read out what other clients left in the error queue, then clear it and the status (``*CLS``).
 
         Raises:
-            BadValue: the instrument rejected a parameter (SCPI -104/-108/-109, -220..-229 but -221).
-            FrameLost: the instrument lost a scan (-230).
-            RigFault: any other instrument error (the code is SCPI's).
+            RigFault: an unreadable ``SYST:ERR?`` answer (this is no SCPI instrument).
             LinkTimeout: no answer within ``timeout_s``.
         """
-        units = split_units(self._ask(f"{text};:SYST:ERR?"))
-        self._raise_queued(units[-1], text)
-        first = units[0] if len(units) > 1 else b""
-        return first if raw else first.decode("ascii", errors="replace")
+        stale = []
+        for _ in range(_QUEUE_DEPTH):
+            unit = self._ask("SYST:ERR?").strip()
+            match = _ERROR.match(unit)
+            if match is None:
+                self.counters.bad_frames += 1
+                raise RigFault(f"unreadable SYST:ERR? answer {unit[:80]!r} at connect")
+            if int(match.group(1)) == 0:
+                break
+            stale.append(unit.decode("ascii", errors="replace"))
+        self.device.write("*CLS")
+        return stale
 
-    # --- internals ------------------------------------------------------------------------
     def _ask(self, message: str) -> bytes:
         self.counters.frames_tx += 1
         try:
@@ -255,7 +220,6 @@ class GpibInterface(InterfaceBase):
         code, message = int(match.group(1)), match.group(2).decode("ascii", errors="replace")
         if code == 0:
             return
-        self.device.write("*CLS")  # the rest of the queue follows from this error
         raise scpi_error(code, message, sent, self.device.address)
 
     def _set_format(self) -> None:
@@ -317,13 +281,22 @@ def scpi_error(code: int, message: str, sent: str, address: int) -> BenchError:
     return RigFault(f"instrument at GPIB address {address} refused {sent[:60]!r}: {message}", code)
 
 
-def connect(spec: str, profile: RigProfile, timeout_s: float = 0.5) -> GpibInterface:
-    """Open the instrument behind the part of a ``gpib:`` URL after the scheme."""
-    url = parse_url(spec)
-    port = PrologixPort.open(url.serial_url, timeout_s=timeout_s)
+def open_interface(spec: str, profile: RigProfile, *, node: int = 1, timeout_s: float = 0.5,
+                   url: str = "") -> GpibInterface:
+    """Open the instrument behind the part of a ``gpib:`` URL after the scheme (the transport registry's hook).
+
+    Args:
+        spec: ``SERIAL_URL[?addr=N&format=ascii|binary]`` (`drivers.transports.gpib.parse_url`).
+        profile: the rig profile the instrument serves.
+        node: not used: the GPIB address in ``spec`` chooses the instrument.
+        timeout_s: how long to wait for an answer, s.
+        url: the whole URL, for messages and logs (default ``gpib:SPEC``).
+    """
+    parsed = parse_url(spec)
+    port = PrologixPort.open(parsed.serial_url, timeout_s=timeout_s)
     try:
-        return GpibInterface(port.device(url.address), profile, timeout_s=timeout_s, url=f"gpib:{spec}",
-                             binary=url.binary, owns_port=True)
+        return GpibInterface(port.device(parsed.address), profile, timeout_s=timeout_s, url=url or f"gpib:{spec}",
+                             binary=parsed.binary, owns_port=True)
     except BaseException:
         port.close()
         raise

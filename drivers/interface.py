@@ -1,178 +1,61 @@
-"""One connected DAQ node over a python-can bus: the Python face of SPEC §3.2.
+"""One connected DAQ node over a python-can bus: the CAN backend of the face (SPEC §3.2, `drivers.face`).
 
 The bench reads the bus in the caller's thread (no reader thread): a tick costs one frame
 out and one per scan block back, and nothing waits on a second thread. Every frame is
 dispatched by ID; frames of other nodes and the bench's own echoes are ignored, malformed
 ones are counted and dropped, never raised from the dispatcher.
+
+Each interface carries a random session id in every command frame: the first configuring
+command claims the node for it, `close` releases it, and a node owned by another bench
+refuses it with `NodeInUse` (node ownership, drivers/README.md).
+
+Node loss (SPEC §3.4). Across processes the node's 10 Hz heartbeat is the evidence: it is
+lost when its newest beat is older than `CanInterface.dead_after_s`, 0.45 s on a quiet
+machine, widened by the lateness of the beats actually measured (a loaded rig's beats come
+late before they stop). On an in-process bus (python-can's ``virtual``: the embedded rig) in
+lockstep the heartbeat proves nothing — the node's thread stalls whenever this process does,
+and the bench, waking first, would find a stale beat — so there the node is asked (STATUS)
+and lost only when it leaves the question unanswered.
 """
 
 from __future__ import annotations
 
+import secrets
 import time
 from collections import deque
-from collections.abc import Callable, Iterable, Sequence
-from dataclasses import dataclass
+from collections.abc import Callable, Iterable
 
 import can
-import numpy as np
+from can.interfaces.virtual import VirtualBus
 
 from drivers import frames
-from drivers.errors import BadValue, BenchError, FrameLost, LinkTimeout, MuxSlip, RigFault
-from drivers.face import Identity, InterfaceBase, check_clock
-from drivers.frames import ClockMode, FaultFlag, NodeIds, NodeState, Opcode, Status
-from drivers.profile import CODE_MAX, CODE_MIN, DAC_CHANNELS, RigProfile
+from drivers.errors import BadValue, BenchError, FrameLost, LinkTimeout, MuxSlip, NodeInUse, RigFault
+from drivers.face import Heartbeat, Identity, InterfaceBase, StreamResult, check_codes, check_table
+from drivers.frames import CONFIGURING, REFUSED, ClockMode, FaultFlag, NodeIds, NodeState, Opcode, Status
+from drivers.profile import RigProfile
 from drivers.scan import Scan
 
-# A node is lost when its heartbeat (10 Hz) is older than this, s: four missed beats. With
-# one `_SUPERVISE_S` poll on top, a node that dies just after a beat is found inside SPEC
-# §3.4's 0.5 s (at 0.5 s itself it was found 501-505 ms after a SIGKILL).
+__all__ = ["CanInterface", "Heartbeat", "StreamResult", "check_codes", "check_table", "HEARTBEAT_DEAD_S"]
+
+HEARTBEAT_PERIOD_S = 0.1  # the node's heartbeat period (SPEC §3.3: 10 Hz), s
+# A node is lost when its heartbeat is older than this, s: four missed beats. With one
+# `_SUPERVISE_S` poll on top, a node that dies just after a beat is found inside SPEC §3.4's
+# 0.5 s (at 0.5 s itself it was found 501-505 ms after a SIGKILL).
 HEARTBEAT_DEAD_S = 0.45
+# The widest the measured jitter may stretch that, s: a loss is still found about 0.9 s after
+# the beat it missed however late the beats have come.
+HEARTBEAT_DEAD_MAX_S = 1.0
+_LATENESS_MARGIN = 3  # beats have come this many times later than the latest measured: not yet lost
+_LATENESS_BEATS = 50  # how many recent beat intervals the lateness is measured over (5 s)
 _SUPERVISE_S = 0.02  # how long a wait on a silent bus goes before the heartbeat's age is looked at, s
 _RECENT_TICKS = 64
+_RESPONSES_KEPT = 32
+_DRAIN_MAX = 256  # frames read before a command is sent, at most
 
 
-@dataclass(frozen=True)
-class Heartbeat:
-    """The newest heartbeat of the node."""
-
-    state: NodeState
-    fault_flags: int
-    tick: int
-    overruns: int
-    errors: int
-    received: float
-
-
-@dataclass(frozen=True)
-class StreamResult:
-    """The outcome of `CanInterface.stream`: one entry per table row, ``None`` where it failed.
-
-    ``before`` is the scan taken as the first row was latched, in realtime (it still answers
-    the command in force before the table); None in lockstep, where it is the newest scan
-    the bench already had.
-    """
-
-    scans: list[Scan | None]
-    faults: list[BenchError]
-    before: Scan | None = None
-
-
-def check_codes(codes: Sequence[int], what: str = "dac codes") -> tuple[int, int, int, int]:
-    """Four integer codes in 0..4095 (fewer are padded with mid-scale)."""
-    if len(codes) > DAC_CHANNELS:
-        raise BadValue(what, list(codes), f"at most {DAC_CHANNELS} codes")
-    out = []
-    for i, c in enumerate(codes):
-        if type(c) is int and CODE_MIN <= c <= CODE_MAX:  # the common case, checked first (every tick)
-            out.append(c)
-            continue
-        if (isinstance(c, bool) or not isinstance(c, (int, float, np.integer, np.floating))
-                or not float(c).is_integer() or not CODE_MIN <= c <= CODE_MAX):
-            raise BadValue(f"{what}[{i}]", c, f"an integer code {CODE_MIN}..{CODE_MAX}")
-        out.append(int(c))
-    out += [2048] * (DAC_CHANNELS - len(out))
-    return tuple(out)  # type: ignore[return-value]
-
-
-def check_table(table: np.ndarray | Sequence[Sequence[int]]) -> list[tuple[int, int, int, int]]:
-    """Rows of four integer codes in 0..4095 (narrower tables padded with mid-scale)."""
-    arr = np.asarray(table)
-    if arr.ndim != 2 or not 1 <= arr.shape[1] <= DAC_CHANNELS:
-        raise BadValue("table shape", arr.shape, f"(n_ticks, 1..{DAC_CHANNELS}) codes")
-    if arr.dtype.kind not in "iuf":
-        raise BadValue("table", str(arr.dtype), "numeric codes")
-    bad = (arr != np.round(arr)) | (arr < CODE_MIN) | (arr > CODE_MAX)
-    if bad.any():
-        i, j = np.argwhere(bad)[0]
-        raise BadValue(f"table row {i} code {j}", arr[i, j].item(), f"an integer code {CODE_MIN}..{CODE_MAX}")
-    padded = np.full((len(arr), DAC_CHANNELS), 2048, dtype=np.int64)
-    padded[:, :arr.shape[1]] = arr
-    return [tuple(row) for row in padded.tolist()]
-
-
-class _Device:
-    def __init__(self, iface: "CanInterface") -> None:
-        self._iface = iface
-
-
-class System(_Device):
-    """Address 0: identify, reset, status, watchdog, safe state."""
-
-    def identify(self) -> Identity:
-        """Ask the node who it is."""
-        s = self._iface.command(Opcode.IDENTIFY)
-        return Identity(s["ProtoVersion"], s["NodeId"], s["DacCount"], s["ProfileCrc"])
-
-    def reset(self) -> None:
-        """Clear a fault, stop the clock, DACs to safe codes."""
-        self._iface.command(Opcode.RESET)
-        self._iface._tick = None
-
-    def status(self) -> tuple[NodeState, int]:
-        """(state, tick) of the node."""
-        s = self._iface.command(Opcode.STATUS)
-        return NodeState(s["NodeState"]), s["NodeTick"]
-
-    def watchdog(self, ticks: int) -> None:
-        """In realtime mode, DACs go safe after ``ticks`` ticks without a DAC frame (0 = off)."""
-        if not 0 <= ticks <= 0xFFFF:
-            raise BadValue("watchdog ticks", ticks, "0..65535")
-        self._iface.command(Opcode.WATCHDOG, WatchdogTicks=int(ticks))
-
-    def safe(self) -> None:
-        """Every DAC to its safe code now."""
-        self._iface.command(Opcode.DAC_SAFE)
-
-
-class Dac(_Device):
-    """Address 1: four 12-bit outputs latched on the next tick."""
-
-    def write(self, codes: Sequence[int]) -> Scan:
-        """Latch ``codes`` on the next tick; returns that tick's scan (same as ``exchange``)."""
-        return self._iface.exchange(codes)
-
-    def read(self) -> tuple[int, int, int, int]:
-        """The codes the node is outputting now."""
-        s = self._iface.command(Opcode.DAC_READ)
-        return s["Dac0"], s["Dac1"], s["Dac2"], s["Dac3"]
-
-
-class Mux(_Device):
-    """Address 2: the scan list of the ADC multiplexer. The driver always puts REF in slot 0."""
-
-    def configure(self, channels: Iterable[int | str]) -> list[int]:
-        """Scan ``channels`` (MUX inputs or profile names) after REF; returns the slot list."""
-        slots = self._iface._scan_list(channels)
-        self._iface._set_slots(slots)
-        return slots
-
-
-class Clock(_Device):
-    """Address 3: sample interval, mode, start/stop."""
-
-    def configure(self, interval_s: float, mode: str = "lockstep") -> None:
-        """Set the interval (100 µs .. 1 s, 1 µs resolution) and ``"lockstep"`` or ``"realtime"``."""
-        us, clock_mode = check_clock(interval_s, mode)
-        self._iface.command(Opcode.CLOCK_CFG, ClockMode=int(clock_mode), IntervalUs=us)
-        self._iface.interval_s, self._iface.mode = us / 1e6, clock_mode
-
-    def start(self) -> Scan:
-        """Start ticking; returns the scan of tick 0."""
-        iface = self._iface
-        iface._tick = None
-        iface._expect = 0
-        iface._sent_tick = iface._resync_sent_at = -1
-        iface._ready.clear()
-        iface._faults.clear()
-        iface.command(Opcode.CLOCK_START)
-        scan = iface._await_scan(0)
-        iface._tick = 0
-        return scan
-
-    def stop(self) -> None:
-        """Stop ticking."""
-        self._iface.command(Opcode.CLOCK_STOP)
-        self._iface._tick = None
+def new_session() -> int:
+    """A random session id 1..65535 for one bench's claim on a node (0 means none)."""
+    return secrets.randbelow(0xFFFF) + 1
 
 
 class CanInterface(InterfaceBase):
@@ -184,24 +67,34 @@ class CanInterface(InterfaceBase):
         node: node id 1..15.
         timeout_s: how long to wait for an answer before the link counts as silent, s.
         url: the transport URL, for messages and logs.
+        session: this bench's session id 1..65535 in the node's command frames (default: random).
     """
 
     def __init__(self, bus: can.BusABC, profile: RigProfile, node: int = 1, timeout_s: float = HEARTBEAT_DEAD_S,
-                 url: str = "") -> None:
+                 url: str = "", session: int | None = None) -> None:
         super().__init__(profile, url)
         self.bus, self.ids = bus, NodeIds(node)
         self._adc_base = self.ids.adc_base  # looked up on every frame
         self.timeout_s = timeout_s
-        self.system, self.dac, self.mux, self.clock = System(self), Dac(self), Mux(self), Clock(self)
+        self.session = new_session() if session is None else session
+        if isinstance(self.session, bool) or not isinstance(self.session, int) or not 1 <= self.session <= 0xFFFF:
+            raise BadValue("session id", session, "1..65535")
         self.heartbeat: Heartbeat | None = None
+        # python-can's virtual bus only reaches this process: its node is a thread beside us.
+        self._in_process = isinstance(bus, VirtualBus)
+        self._owner = False  # the node accepted a configuring command of this session
+        self._closed = False
         self._opened = time.perf_counter()
+        self._beat_stamp = 0.0  # bus timestamp of the newest heartbeat (0: none yet)
+        self._lateness: deque[float] = deque(maxlen=_LATENESS_BEATS)
         self._expect = 0  # tick of the next scan to assemble
         self._blocks: list[tuple[int, ...] | None] = [None]
         self._ready: dict[int, Scan] = {}
         self._frame_stamp = 0.0  # the bus timestamp of the last ADC frame dispatched (Scan.stamp)
         self._faults: deque[BenchError] = deque()
         self._recent: deque[int] = deque(maxlen=_RECENT_TICKS)
-        self._responses: deque[dict] = deque()
+        # Answers not yet taken; another bench's answers land here too, so only the newest are kept.
+        self._responses: deque[dict] = deque(maxlen=_RESPONSES_KEPT)
         self._last_codes = tuple(int(c) for c in profile.safe_codes)
         self._sent_tick = -1  # newest tick a DAC frame was sent for
         self._resync_sent_at = -1  # scans up to this tick were converted before the last resync
@@ -209,29 +102,49 @@ class CanInterface(InterfaceBase):
 
     # --- lifetime -------------------------------------------------------------------------
     def close(self) -> None:
-        """Shut the bus down (idempotent)."""
-        self.bus.shutdown()
+        """Release the node if this bench owns it, then shut the bus down (idempotent).
+
+        A node that is not heard any more is not asked: its release would only wait out a timeout.
+        """
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            if self._owner and self.heartbeat_age() < self.dead_after_s:
+                self.command(Opcode.RELEASE)
+        except BenchError:
+            pass  # gone or taken meanwhile: the node's lease ends the claim
+        finally:
+            self._owner = False
+            self.bus.shutdown()
 
     def heartbeat_age(self) -> float:
         """Seconds since the last heartbeat (since opening when none came yet)."""
         last = self.heartbeat.received if self.heartbeat else self._opened
         return time.perf_counter() - last
 
-    def exchange(self, codes: Sequence[int]) -> Scan:
-        """Latch ``codes`` for the next tick and return the scan that answers it.
+    @property
+    def dead_after_s(self) -> float:
+        """How old the newest heartbeat may grow before the node counts as lost, s.
 
-        In lockstep the DAC frame for tick k triggers the tick and the answer is scan k+1. In
-        realtime the frame is addressed to the tick after the newest scan.
-
-        Raises:
-            MuxSlip: slot 0 did not read REF (the MUX was resynchronised).
-            FrameLost: the answering scan was lost (the tick sequence was re-established).
-            LinkTimeout, RigFault: the node is silent or lost.
+        `HEARTBEAT_DEAD_S` plus three times the latest the recent beats came after their period
+        (measured on the bus's timestamps, so the bench's own stalls do not count), at most
+        `HEARTBEAT_DEAD_MAX_S`.
         """
-        self._check_running()
+        late = max(self._lateness, default=0.0)
+        return min(HEARTBEAT_DEAD_MAX_S, HEARTBEAT_DEAD_S + _LATENESS_MARGIN * late)
+
+    @property
+    def owns_node(self) -> bool:
+        """The node has taken a configuring command of this session (and it has not been released)."""
+        return self._owner
+
+    def _exchange_internal(self, codes: tuple[int, int, int, int]) -> Scan:
+        """In lockstep the DAC frame for tick k triggers the tick and the answer is scan k+1; in
+        realtime the frame is addressed to the tick after the newest scan."""
         tick = self._tick
         target = tick + self._lead
-        self._send_dac(target, check_codes(codes))
+        self._send_dac(target, codes)
         sent = time.time()  # python-can's clock: the frames' timestamps
         self._tick = tick + 1
         scan = self._await_scan(tick + 1, resend=lambda: self._send_dac(target, self._last_codes))
@@ -251,22 +164,14 @@ class CanInterface(InterfaceBase):
         self._check_running()
         return self._tick + 1 + (self._lead if streamed else 0)
 
-    def stream(self, table: np.ndarray | Sequence[Sequence[int]], window: int = 8,
-               abort: Callable[[], bool] | None = None) -> StreamResult:
-        """Play an open-loop ``table`` (rows of codes) with up to ``window`` DAC frames in flight.
+    def _stream_internal(self, rows: list[tuple[int, int, int, int]], window: int,
+                         abort: Callable[[], bool] | None) -> StreamResult:
+        """Up to ``window`` DAC frames in flight.
 
         Row i is addressed to tick ``newest + lead + i`` and its entry is the scan it is the
         first to shape, ``newest + lead + i + 1``: in realtime (lead 1) that is one tick later
         than in lockstep, and the scan between (``before``) still answers the command in force.
-
-        A failure on one tick (slip, loss) does not stop the stream: its entry is ``None``
-        and the error is listed in ``faults``. When ``abort()`` turns true no further frame
-        is sent; the frames in flight are answered and the rest of the entries stay ``None``.
         """
-        self._check_running()
-        rows = check_table(table)
-        if window < 1:
-            raise BadValue("stream window", window, "at least 1")
         lead = self._lead
         first = self._tick + lead  # the tick row 0 is addressed to
         out: list[Scan | None] = [None] * len(rows)
@@ -329,50 +234,123 @@ class CanInterface(InterfaceBase):
         """
         return 0 if self.mode == ClockMode.LOCKSTEP else 1
 
+    @property
+    def _probe_liveness(self) -> bool:
+        """The node's liveness is asked (STATUS), not read from its heartbeat: lockstep in-process."""
+        return self._in_process and self.mode == ClockMode.LOCKSTEP
+
     def poll(self, duration_s: float = 0.0) -> None:
         """Read what has arrived (heartbeats, stray frames) for up to ``duration_s`` seconds."""
         self._pump(time.perf_counter() + duration_s)
 
     def command(self, opcode: Opcode, **args: int) -> dict:
-        """Send a command and return the signals of its response.
+        """Send a command (with this bench's session) and return the signals of its response.
 
         Raises:
+            NodeInUse: another bench owns the node and it refused this configuring command.
             RigFault: the node answered with an error status.
             LinkTimeout: no answer within ``timeout_s``.
         """
-        self._send(*frames.encode("Command", {"Opcode": int(opcode), **args}, self.ids.node))
+        # An answer queued before the command is sent is not its answer: another bench's, or a late
+        # one. What is queued is read first (a bounded number: another bench's run may keep the bus
+        # busy for as long as it lasts) and the answers among it dropped.
+        for _ in range(_DRAIN_MAX):
+            if (msg := self.bus.recv(timeout=0.0)) is None:
+                break
+            self._dispatch(msg)
+        self._responses.clear()
+        self._send_command(opcode, args)
         deadline = time.perf_counter() + self.timeout_s
         while True:
             while self._responses:
                 resp = self._responses.popleft()
-                if resp["RespOpcode"] != opcode:
-                    continue  # a late answer to an earlier command
+                answered = resp["RespOpcode"]
+                if answered == REFUSED:
+                    if resp["Requester"] == self.session and resp["RefusedOpcode"] == opcode:
+                        self._owner = False
+                        raise NodeInUse(self.ids.node, resp["Owner"])
+                    continue  # another bench's refusal: not ours to take
+                if answered != opcode:
+                    continue  # another bench's answer
                 if resp["Status"] != Status.OK:
                     raise RigFault(f"node refused {opcode.name}: {Status(resp['Status']).name}", resp["Status"])
+                if opcode in CONFIGURING:
+                    self._owner = opcode != Opcode.RELEASE
                 return resp
             if not self._pump(deadline, until=lambda: bool(self._responses)):
                 self.counters.timeouts += 1
-                self._check_alive()
+                self._check_alive(unanswered=opcode.name)
                 raise LinkTimeout(f"answer to {opcode.name}", self.timeout_s)
 
+    # --- the face's hooks -------------------------------------------------------------------
+    def _identify_internal(self) -> Identity:
+        s = self.command(Opcode.IDENTIFY)
+        return Identity(s["ProtoVersion"], s["NodeId"], s["DacCount"], s["ProfileCrc"])
+
+    def _reset_internal(self) -> None:
+        self.command(Opcode.RESET)
+
+    def _status_internal(self) -> tuple[NodeState, int]:
+        s = self.command(Opcode.STATUS)
+        return NodeState(s["NodeState"]), s["NodeTick"]
+
+    def _watchdog_internal(self, ticks: int) -> None:
+        self.command(Opcode.WATCHDOG, WatchdogTicks=ticks)
+
+    def _safe_internal(self) -> None:
+        self.command(Opcode.DAC_SAFE)
+
+    def _dac_read_internal(self) -> tuple[int, int, int, int]:
+        s = self.command(Opcode.DAC_READ)
+        return s["Dac0"], s["Dac1"], s["Dac2"], s["Dac3"]
+
+    def _mux_internal(self, slots: list[int]) -> None:
+        for args in _mux_cfg_args(slots):
+            self.command(Opcode.MUX_CFG, **args)
+        self._blocks = [None] * -(-len(slots) // frames.SLOTS_PER_BLOCK)
+
+    def _clock_cfg_internal(self, interval_us: int, mode: ClockMode) -> None:
+        self.command(Opcode.CLOCK_CFG, ClockMode=int(mode), IntervalUs=interval_us)
+
+    def _clock_start_internal(self) -> Scan:
+        self._expect = 0
+        self._sent_tick = self._resync_sent_at = -1
+        self._ready.clear()
+        self._faults.clear()
+        self.command(Opcode.CLOCK_START)
+        return self._await_scan(0)
+
+    def _clock_stop_internal(self) -> None:
+        self.command(Opcode.CLOCK_STOP)
+
     # --- internals ------------------------------------------------------------------------
-    def _check_alive(self) -> None:
+    def _check_alive(self, unanswered: str | None = None) -> None:
+        """Raise RigFault when the node is lost or in FAULT (``unanswered``: a command it left unanswered).
+
+        Lost means: a heartbeat older than `dead_after_s`; when liveness is asked
+        (`_probe_liveness`), a command left unanswered.
+        """
         age = self.heartbeat_age()
-        if age > HEARTBEAT_DEAD_S:
+        if self._probe_liveness:
+            lost, why = unanswered is not None, f"no answer to {unanswered} within {self.timeout_s:.2g} s"
+        else:
+            lost, why = age > self.dead_after_s, f"no heartbeat for {age:.2f} s"
+        if lost:
             if self.counters.frames_rx == 0:  # not one frame of it: nothing serves this node here
                 raise RigFault(f"no node {self.ids.node} answers: not one frame in {age:.2f} s "
                                "(is a rig serving on this transport?)")
-            raise RigFault(f"node {self.ids.node} lost: no heartbeat for {age:.2f} s")
+            raise RigFault(f"node {self.ids.node} lost: {why}")
         if self.heartbeat and self.heartbeat.state == NodeState.FAULT:
             flags = FaultFlag(self.heartbeat.fault_flags)
             raise RigFault(f"node {self.ids.node} is in FAULT (flags {flags.name or '0'}"
                            + ("; its plant diverged" if FaultFlag.PLANT in flags else "") + ")")
 
-    def _set_slots(self, slots: list[int]) -> None:
-        for args in _mux_cfg_args(slots):
-            self.command(Opcode.MUX_CFG, **args)
-        self._use_slots(slots)
-        self._blocks = [None] * -(-len(slots) // frames.SLOTS_PER_BLOCK)
+    def _heartbeat_overdue(self) -> bool:
+        """The bus is silent and the heartbeat too old: stop waiting (never when liveness is asked)."""
+        return not self._probe_liveness and self.heartbeat_age() > self.dead_after_s
+
+    def _send_command(self, opcode: Opcode, args: dict[str, int]) -> None:
+        self._send(*frames.encode("Command", {"Opcode": int(opcode), **args, "Session": self.session}, self.ids.node))
 
     def _send(self, frame_id: int, data: bytes) -> None:
         try:
@@ -390,10 +368,11 @@ class CanInterface(InterfaceBase):
         """Wait for the scan of ``tick``; in lockstep, find out what went missing on silence."""
         for _ in range(3):
             deadline = time.perf_counter() + self.timeout_s
-            # A dead node is a silent bus with a heartbeat older than HEARTBEAT_DEAD_S: stop
+            # A dead node is a silent bus with a heartbeat older than `dead_after_s`: stop
             # waiting then, not only when the scan's own timeout runs out, so it is found within
             # 0.5 s (SPEC §3.4). Only on silence: heartbeats queued while nobody read the bus (a
-            # paused run) are dispatched first and refresh the age.
+            # paused run) are dispatched first and refresh the age. Where liveness is asked
+            # (`_probe_liveness`) the wait runs its course and the STATUS below decides.
             self._wait_scan(tick, deadline)
             if self._faults:
                 self._ready.pop(tick, None)
@@ -404,7 +383,7 @@ class CanInterface(InterfaceBase):
             self._check_alive()
             if self.mode != ClockMode.LOCKSTEP:
                 raise LinkTimeout(f"scan of tick {tick}", self.timeout_s)
-            _, node_tick = self.system.status()
+            _, node_tick = self._status_internal()
             if tick in self._ready:  # it was only slow
                 return self._ready.pop(tick)
             if node_tick >= tick:  # the node ticked: the scan went missing on the way back
@@ -431,7 +410,7 @@ class CanInterface(InterfaceBase):
             msg = recv(timeout=min(remaining, _SUPERVISE_S))
             if msg is not None:
                 dispatch(msg)
-            elif self.heartbeat_age() > HEARTBEAT_DEAD_S:
+            elif self._heartbeat_overdue():
                 return
 
     def _pump(self, deadline: float, until=None) -> bool:
@@ -462,11 +441,18 @@ class CanInterface(InterfaceBase):
                 _, s = frames.decode(fid, msg.data, ids.node)
                 self.heartbeat = Heartbeat(NodeState(s["State"]), s["FaultFlags"], s["Tick"], s["Overruns"],
                                            s["Errors"], time.perf_counter())
+                self._time_beat(msg.timestamp)
             elif fid == ids.response:
                 self.counters.frames_rx += 1
                 self._responses.append(frames.decode(fid, msg.data, ids.node)[1])
         except (BadValue, ValueError, KeyError, IndexError):
             self.counters.bad_frames += 1
+
+    def _time_beat(self, stamp: float) -> None:
+        """Measure how late a heartbeat came after its period, on the bus's clock (`dead_after_s`)."""
+        if self._beat_stamp and stamp > self._beat_stamp:
+            self._lateness.append(max(0.0, stamp - self._beat_stamp - HEARTBEAT_PERIOD_S))
+        self._beat_stamp = max(self._beat_stamp, stamp)
 
     def _on_block(self, block: int, data: bytes) -> None:
         low, codes = frames.unpack_codes(data)
@@ -518,7 +504,7 @@ class CanInterface(InterfaceBase):
         self.counters.resyncs += 1
         self._resync_sent_at = self._sent_tick + 1
         for args in _mux_cfg_args(self._slots):
-            self._send(*frames.encode("Command", {"Opcode": int(Opcode.MUX_CFG), **args}, self.ids.node))
+            self._send_command(Opcode.MUX_CFG, args)
 
 
 def _mux_cfg_args(slots: list[int]) -> Iterable[dict[str, int]]:

@@ -265,8 +265,9 @@ def test_a_stalled_realtime_node_slips_its_schedule_instead_of_bunching_the_miss
     node = RigNode(can.Bus(interface="virtual", channel="slip-test"), profile, make_plant(profile, 0))
     try:
         interval = 0.001
-        node._on_command({"Opcode": int(Opcode.CLOCK_CFG), "ClockMode": int(ClockMode.REALTIME), "IntervalUs": 1000})
-        node._on_command({"Opcode": int(Opcode.CLOCK_START)})
+        node._on_command({"Opcode": int(Opcode.CLOCK_CFG), "ClockMode": int(ClockMode.REALTIME), "IntervalUs": 1000,
+                          "Session": 0})
+        node._on_command({"Opcode": int(Opcode.CLOCK_START), "Session": 0})
         due = node._next_tick_at
         node._realtime_tick(due + 0.1 * interval)  # a little late: on schedule
         assert (node.tick, node.slips) == (1, 0) and node._next_tick_at == pytest.approx(due + interval)

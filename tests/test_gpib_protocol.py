@@ -68,8 +68,8 @@ class ScriptedPort:
 def scripted(pairs, binary=False, timeout_s=0.5):
     """A `GpibInterface` at address 5 on a scripted port; fails if any pair goes unused."""
     fmt = b"INT" if binary else b"ASC"
-    port = ScriptedPort([(SETUP, VERSION), (b"++addr 5\nFORM:DATA " + fmt + b";:SYST:ERR?\n++read eoi\n", OK),
-                         *pairs])
+    port = ScriptedPort([(SETUP, VERSION), (b"++addr 5\nSYST:ERR?\n++read eoi\n", OK), (b"*CLS\n", None),
+                         (b"*CLS;FORM:DATA " + fmt + b";:SYST:ERR?\n++read eoi\n", OK), *pairs])
     link = PrologixPort(port)
     iface = GpibInterface(link.device(5), DEMO, timeout_s=timeout_s, binary=binary)
     try:
@@ -90,15 +90,15 @@ def test_opening_configures_the_controller_like_pyvisa_py_and_reads_its_version(
 
 
 def test_every_query_is_followed_by_read_eoi_and_a_write_is_not():
-    with scripted([(b"SYST:NODE?;:SYST:ERR?\n++read eoi\n", b"1,1,2,4382624;" + OK),
-                   (b"SYST:SAFE;:SYST:ERR?\n++read eoi\n", OK)]) as iface:
+    with scripted([(b"*CLS;SYST:NODE?;:SYST:ERR?\n++read eoi\n", b"1,1,2,4382624;" + OK),
+                   (b"*CLS;SYST:SAFE;:SYST:ERR?\n++read eoi\n", OK)]) as iface:
         assert iface.identify().profile_crc == 4382624
         iface.system.safe()
 
 
 def test_host_data_is_escaped_cr_lf_esc_and_plus():
     assert escape(b"A+B\rC\nD\x1bE") == b"A\x1b+B\x1b\rC\x1b\nD\x1b\x1bE"
-    with scripted([(b"SYST:WATC \x1b+5;:SYST:ERR?\n++read eoi\n", OK)]) as iface:
+    with scripted([(b"*CLS;SYST:WATC \x1b+5;:SYST:ERR?\n++read eoi\n", OK)]) as iface:
         iface.command("SYST:WATC +5")
     with scripted([(b"*CLS\x1b\r\n", None)]) as iface:
         iface.device.write("*CLS\r")
@@ -110,7 +110,7 @@ def test_exchange_is_one_message_and_one_answer_per_tick():
         _running(iface)
         scan = iface.exchange([2100, 2048])
     assert scan.tick == 1 and scan.raw == (3900, 2100, 2050) and scan.codes.tolist() == [2100, 2050]
-    assert iface.counters.frames_tx == 2 and iface.counters.scans == 1
+    assert iface.counters.frames_tx == 3 and iface.counters.scans == 1
 
 
 def test_stream_packs_a_window_of_ticks_into_one_message():
@@ -134,10 +134,9 @@ def test_a_binary_scan_block_may_contain_lf_bytes():
     assert scan.tick == 10 and scan.raw == (3900, 10, 2058)
 
 
-def test_an_instrument_error_is_a_typed_error_and_the_queue_is_cleared():
-    with scripted([(b"DAC:CODE?;:SYST:ERR?\n++read eoi\n", b'-240,"Hardware error;node 1 lost"\n'), (b"*CLS\n", None),
-                   (b"SYST:WATC 7;:SYST:ERR?\n++read eoi\n", b'-222,"Data out of range;watchdog"\n'),
-                   (b"*CLS\n", None)]) as iface:
+def test_an_instrument_error_is_a_typed_error_and_the_queue_is_cleared_before_each_command():
+    with scripted([(b"*CLS;DAC:CODE?;:SYST:ERR?\n++read eoi\n", b'-240,"Hardware error;node 1 lost"\n'),
+                   (b"*CLS;SYST:WATC 7;:SYST:ERR?\n++read eoi\n", b'-222,"Data out of range;watchdog"\n')]) as iface:
         with pytest.raises(RigFault, match="node 1 lost") as fault:
             iface.dac.read()
         assert fault.value.code == -240
@@ -158,7 +157,7 @@ def test_bad_values_are_refused_before_anything_is_sent():
 
 def test_a_mux_slip_is_counted_and_the_scan_list_resent():
     with scripted([(b"DAC:CODE 2048,2048,2048,2048;:CLOCK:STEP;:ADC:SCAN?\n++read eoi\n", b"1,2048,2050,3900\n"),
-                   (b"MUX:SCAN 0,1;:SYST:ERR?\n++read eoi\n", OK)]) as iface:
+                   (b"*CLS;MUX:SCAN 0,1;:SYST:ERR?\n++read eoi\n", OK)]) as iface:
         _running(iface)
         with pytest.raises(MuxSlip):
             iface.exchange([2048])
@@ -177,7 +176,7 @@ def test_a_lost_scan_reads_the_reason_from_the_error_queue():
 
 
 def test_a_silent_instrument_is_a_link_timeout_never_a_hang():
-    with scripted([(b"SYST:NODE?;:SYST:ERR?\n++read eoi\n", None)], timeout_s=0.05) as iface:
+    with scripted([(b"*CLS;SYST:NODE?;:SYST:ERR?\n++read eoi\n", None)], timeout_s=0.05) as iface:
         with pytest.raises(LinkTimeout, match="GPIB address 5"):
             iface.identify()
     assert iface.counters.timeouts == 1

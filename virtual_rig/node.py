@@ -19,7 +19,8 @@ import numpy as np
 
 from drivers import frames
 from drivers.errors import BadValue
-from drivers.frames import ClockMode, FaultFlag, NodeIds, NodeState, Opcode, Status
+from drivers.frames import (CONFIGURING, NO_SESSION, OWNER_LEASE_S, REFUSED, ClockMode, FaultFlag, NodeIds, NodeState,
+                            Opcode, Status)
 from drivers.face import profile_crc
 from drivers.fault_spec import PLACEMENT_KEYS, FaultSpec
 from drivers.profile import CODE_MAX, CODE_MIN, INTERVAL_MAX_S, INTERVAL_MIN_S, MUX_GND, MUX_REF, RigProfile
@@ -82,6 +83,9 @@ class RigNode:
         self._pending: dict[int, np.ndarray] = {}
         self._last_dac_tick = 0
         self._next_tick_at = 0.0
+        self.owner = NO_SESSION  # session id of the bench that owns the node (NO_SESSION: free)
+        self._owner_heard = 0.0  # time.perf_counter() of the owner's newest command or DAC frame, s
+        self._dac_mark = 0  # `_last_dac_tick` when the owner was last heard from
         self._analog = plant.step(self.dac_out, self.interval_s)
         for text in faults:
             self.inject(text)
@@ -181,6 +185,8 @@ class RigNode:
             self.bus.send(can.Message(arbitration_id=frame_id, data=data, is_extended_id=False))
 
     def _heartbeat(self) -> None:
+        if self._last_dac_tick != self._dac_mark:  # DAC frames came: the owner is there (only it runs the clock)
+            self._dac_mark, self._owner_heard = self._last_dac_tick, time.perf_counter()
         flags = ((FaultFlag.WATCHDOG if self.state == NodeState.FAULT else 0)
                  | (FaultFlag.MUX_SLIPPED if self._slipped else 0)
                  | (FaultFlag.REF_DRIFT if self._gain != 1.0 or self._drift_rate else 0)
@@ -244,6 +250,7 @@ class RigNode:
         self.dac_out = self.profile.safe_codes.copy()
         self._pending.clear()
         self.state = NodeState.FAULT
+        self.owner = NO_SESSION  # the owner let the watchdog expire: whoever RESETs the node owns it
         self._heartbeat()
 
     def _advance(self) -> None:
@@ -340,8 +347,15 @@ class RigNode:
         except ValueError:
             self._respond(op, Status.BAD_OPCODE)
             return
+        session = s["Session"]
+        if opcode in CONFIGURING and not self._admits(session):
+            self._respond(REFUSED, Status.IN_USE, RefusedOpcode=op, Requester=session, Owner=self.owner)
+            return
+        if session == self.owner != NO_SESSION:
+            self._owner_heard = time.perf_counter()
         if self.state == NodeState.FAULT and opcode not in (Opcode.RESET, Opcode.STATUS, Opcode.IDENTIFY,
-                                                            Opcode.DAC_READ, Opcode.DAC_SAFE, Opcode.CLOCK_STOP):
+                                                            Opcode.DAC_READ, Opcode.DAC_SAFE, Opcode.CLOCK_STOP,
+                                                            Opcode.RELEASE):
             self._respond(op, Status.FAULT)
             return
         handler = getattr(self, f"_cmd_{opcode.name.lower()}")
@@ -349,6 +363,22 @@ class RigNode:
         self._respond(op, status, **data)
         if opcode == Opcode.CLOCK_START and status == Status.OK:
             self._send_scan()
+
+    def _admits(self, session: int) -> bool:
+        """May ``session`` configure the node? A free node's first configuring session claims it.
+
+        The claim ends with RELEASE, a watchdog trip, or `OWNER_LEASE_S` without a command or a
+        DAC frame from the owner (a bench that died without releasing). A sender without a
+        session (a third-party tool) may configure only a free node and claims nothing.
+        """
+        if self.owner != NO_SESSION and time.perf_counter() - self._owner_heard > OWNER_LEASE_S:
+            self.owner = NO_SESSION
+        if session == self.owner:
+            return True
+        if self.owner != NO_SESSION:
+            return False
+        self.owner = session
+        return True
 
     def _cmd_identify(self, s: dict) -> tuple[Status, dict]:
         return Status.OK, {"ProtoVersion": frames.PROTOCOL_VERSION, "NodeId": self.ids.node,
@@ -415,6 +445,10 @@ class RigNode:
 
     def _cmd_dac_read(self, s: dict) -> tuple[Status, dict]:
         return Status.OK, {f"Dac{i}": int(c) for i, c in enumerate(self.dac_out)}
+
+    def _cmd_release(self, s: dict) -> tuple[Status, dict]:
+        self.owner = NO_SESSION  # `_admits` let only the owner (or anyone, on a free node) this far
+        return Status.OK, {}
 
 
 def _ticked(text: str) -> FaultSpec:

@@ -36,7 +36,8 @@ import numpy as np
 import drivers
 from drivers.errors import BadValue, BenchError, FrameLost, RigFault
 from drivers.frames import PROTOCOL_VERSION, ClockMode, NodeState, Status
-from drivers.interface import CanInterface, check_codes
+from drivers.face import check_codes
+from drivers.interface import CanInterface
 from drivers.profile import CODE_MAX, INTERVAL_MAX_S, INTERVAL_MIN_S, MUX_CHANNELS, MUX_REF, RigProfile
 from drivers.transports.gpib import block
 from virtual_rig.node import RigNode

@@ -1,31 +1,36 @@
-"""Transports by URL scheme: ``virtual[:CHANNEL]``, ``socketcan:IF``, ``udp_multicast:GROUP``.
+"""Transports by URL scheme: ``virtual[:CHANNEL]``, ``socketcan:IF``, ``udp_multicast:GROUP``, ``gpib:…``.
 
-Each transport is one small module whose ``open_bus(spec)`` returns a python-can bus; the
-modules are imported lazily so optional dependencies stay optional (python-can's
-``can/interfaces/`` registry is the model). The scheme is the key of ``drivers.connect()``.
+`_TRANSPORTS` is the registry: one line per scheme naming the module that implements it,
+imported only when a URL uses it, so optional dependencies (pyserial for ``gpib``, msgpack
+for ``udp_multicast``) stay optional (python-can's ``can/interfaces/`` registry is the model).
+A module implements one of two things:
+
+- a CAN transport: ``open_bus(spec) -> can.BusABC``; `open_interface` puts the face's CAN
+  backend, `drivers.interface.CanInterface`, on the bus;
+- a link that is not a CAN bus: ``open_interface(spec, profile, *, node, timeout_s, url)``
+  returning its own backend of `drivers.face.InterfaceBase` (``gpib``).
+
+Adding a transport is one module and one line here.
 """
 
 from __future__ import annotations
 
 import importlib
-from typing import Protocol
+from types import ModuleType
 
 import can
 
 from drivers.errors import BadValue
+from drivers.face import InterfaceBase
+from drivers.interface import CanInterface
+from drivers.profile import RigProfile
 
 _TRANSPORTS = {
     "virtual": "drivers.transports.virtual",
     "socketcan": "drivers.transports.socketcan",
     "udp_multicast": "drivers.transports.udp_multicast",
-    "gpib": "drivers.transports.gpib",  # an IEEE-488 link, not a CAN bus: drivers.connect opens it
+    "gpib": "drivers.gpib",
 }
-
-
-class Transport(Protocol):
-    """A transport module: turns the part of the URL after the scheme into a bus."""
-
-    def open_bus(self, spec: str) -> can.BusABC: ...
 
 
 def schemes() -> list[str]:
@@ -41,8 +46,27 @@ def split_url(url: str) -> tuple[str, str]:
     return scheme, spec
 
 
-def open_bus(url: str) -> can.BusABC:
-    """Open the python-can bus a transport URL names."""
+def _module(url: str) -> tuple[ModuleType, str]:
     scheme, spec = split_url(url)
-    module: Transport = importlib.import_module(_TRANSPORTS[scheme])  # type: ignore[assignment]
+    return importlib.import_module(_TRANSPORTS[scheme]), spec
+
+
+def open_bus(url: str) -> can.BusABC:
+    """Open the python-can bus a CAN transport URL names.
+
+    Raises:
+        BadValue: an unknown scheme, or a link that is not a CAN bus (``gpib:``).
+    """
+    module, spec = _module(url)
+    if not hasattr(module, "open_bus"):
+        raise BadValue("transport", url, "a CAN transport here (gpib: URLs are opened by drivers.connect, "
+                                         "or served by `bench rig serve --gpib pty|tcp:PORT`)")
     return module.open_bus(spec)
+
+
+def open_interface(url: str, profile: RigProfile, *, node: int = 1, timeout_s: float = 0.5) -> InterfaceBase:
+    """Open the node behind a transport URL: the link's own backend, or `CanInterface` on a CAN bus."""
+    module, spec = _module(url)
+    if hasattr(module, "open_interface"):
+        return module.open_interface(spec, profile, node=node, timeout_s=timeout_s, url=url)
+    return CanInterface(module.open_bus(spec), profile, node=node, timeout_s=timeout_s, url=url)

@@ -283,10 +283,3 @@ class GpibDevice:
 
 def _bytes(message: str | bytes) -> bytes:
     return message.encode("ascii") if isinstance(message, str) else message
-
-
-def open_bus(spec: str):
-    """``gpib:`` is an IEEE-488 link, not a CAN bus: it is opened by ``drivers.connect``."""
-    raise BadValue("transport", f"gpib:{spec}",
-                   "a CAN transport here (gpib: URLs are opened by drivers.connect, or served by "
-                   "`bench rig serve --gpib pty|tcp:PORT`)")
