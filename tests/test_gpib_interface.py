@@ -6,6 +6,8 @@ equals the same stream on the embedded CAN rig, because behind the controller it
 
 from __future__ import annotations
 
+import socket
+
 import pytest
 
 import drivers
@@ -112,7 +114,30 @@ def test_unknown_header_out_of_range_value_and_wrong_state_are_typed_errors(serv
         assert out_of_range.value.got == -222
         with pytest.raises(RigFault, match="Settings conflict"):
             iface.command("CLOCK:STEP")
-        assert iface.command("SYST:ERR?") == '0,"No error"'  # each error cleared the queue behind it
+        assert iface.command("SYST:ERR?") == '0,"No error"'  # each command starts on an empty queue
+
+
+def _leave_an_error(tcp: str, address: int = 5) -> None:
+    """Another client of the same instrument reads with nothing to say: -420 waits in the shared queue."""
+    with socket.create_connection(("127.0.0.1", int(tcp.rsplit(":", 1)[1]))) as other:
+        other.sendall(f"++addr {address}\n++read eoi\n++ver\n".encode())
+        answer = b""
+        while not answer.endswith(b"\n"):  # the controller's version: everything before it has run
+            answer += other.recv(4096)
+
+
+def test_an_error_another_client_left_is_drained_at_connect_and_never_blamed_on_this_bench(serve):
+    _, tcp = serve(ScpiRig(DEMO))
+    _leave_an_error(tcp)
+    _leave_an_error(tcp)
+    with drivers.connect(f"{tcp}?addr=5", DEMO) as iface:
+        assert iface.stale_errors == ['-420,"Query UNTERMINATED"'] * 2
+        _started(iface)
+        _leave_an_error(tcp)  # between two commands of this bench
+        iface.system.watchdog(0)
+        assert iface.exchange([2100, 2048]).tick == 1
+        with pytest.raises(BadValue, match="Data out of range"):  # an error this bench's command did cause
+            iface.command("CLOCK:INT 2.5")
 
 
 def test_a_wrong_address_is_a_link_timeout_not_a_hang(serve):
