@@ -12,13 +12,15 @@ import re
 import subprocess
 import sys
 
+import can
+import cantools
 import pytest
 
 import drivers
 import virtual_rig.node
 from bench.session import EmbeddedNode, rig_process
 from drivers.errors import NodeInUse
-from drivers.frames import NodeState
+from drivers.frames import DBC_PATH, NodeState
 from virtual_rig.profiles import load_profile
 
 DEMO = load_profile("demo")
@@ -64,6 +66,30 @@ def test_a_second_bench_is_refused_by_name_and_the_owner_runs_on_undisturbed(nod
         assert rig.owner == 0
         _started(other)
         assert other.owns_node and rig.owner == other.session
+
+
+def test_cantools_decodes_every_frame_of_a_claim_a_refusal_and_a_release(node):
+    url, _ = node
+    capture = can.Bus(interface="virtual", channel=url.split(":", 1)[1])  # a stock python-can listener
+    try:
+        with drivers.connect(url, DEMO) as owner, drivers.connect(url, DEMO) as other:
+            _started(owner)
+            owner.exchange([2100, 2048])
+            with pytest.raises(NodeInUse):
+                other.mux.configure(["y0"])
+            owner.clock.stop()
+        frames_seen = list(iter(lambda: capture.recv(timeout=0.0), None))
+    finally:
+        capture.shutdown()
+    db = cantools.database.load_file(str(DBC_PATH))
+    decoded = [(db.get_message_by_frame_id(m.arbitration_id).name, db.decode_message(m.arbitration_id, m.data))
+               for m in frames_seen]
+    commands = [d for name, d in decoded if name == "Command"]
+    assert {d["Session"] for d in commands} == {owner.session, other.session}
+    assert [d["Opcode"] for d in commands][-1] == "RELEASE"
+    refused = [d for name, d in decoded if name == "Response" and d["RespOpcode"] == "REFUSED"]
+    assert refused == [{"RespOpcode": "REFUSED", "Status": "IN_USE", "RefusedOpcode": 6, "Requester": other.session,
+                        "Owner": owner.session}]
 
 
 def test_an_owner_not_heard_from_for_the_lease_loses_its_claim(node, monkeypatch):
