@@ -31,7 +31,7 @@ from can.interfaces.virtual import VirtualBus
 from drivers import frames
 from drivers.errors import BadValue, BenchError, FrameLost, LinkTimeout, MuxSlip, NodeInUse, RigFault
 from drivers.face import Heartbeat, Identity, InterfaceBase, StreamResult, check_codes, check_table
-from drivers.frames import CONFIGURING, REFUSED, ClockMode, FaultFlag, NodeIds, NodeState, Opcode, Status
+from drivers.frames import CONFIGURING, OWNER_LEASE_S, REFUSED, ClockMode, FaultFlag, NodeIds, NodeState, Opcode, Status
 from drivers.profile import RigProfile
 from drivers.scan import Scan
 
@@ -85,6 +85,7 @@ class CanInterface(InterfaceBase):
         self._owner = False  # the node accepted a configuring command of this session
         self._closed = False
         self._opened = time.perf_counter()
+        self._commanded_at = self._opened  # when the newest command frame went out (`poll` keeps the claim)
         self._beat_stamp = 0.0  # bus timestamp of the newest heartbeat (0: none yet)
         self._lateness: deque[float] = deque(maxlen=_LATENESS_BEATS)
         self._expect = 0  # tick of the next scan to assemble
@@ -240,7 +241,14 @@ class CanInterface(InterfaceBase):
         return self._in_process and self.mode == ClockMode.LOCKSTEP
 
     def poll(self, duration_s: float = 0.0) -> None:
-        """Read what has arrived (heartbeats, stray frames) for up to ``duration_s`` seconds."""
+        """Read what has arrived (heartbeats, stray frames) for up to ``duration_s`` seconds.
+
+        An owner that has sent nothing for a third of the node's lease (`frames.OWNER_LEASE_S`)
+        sends a STATUS first, so a bench that polls while it waits (a paused run, an idle
+        console) keeps its claim on the node.
+        """
+        if self._owner and time.perf_counter() - self._commanded_at > OWNER_LEASE_S / 3:
+            self._send_command(Opcode.STATUS, {})  # its answer is read and dropped like any stray frame
         self._pump(time.perf_counter() + duration_s)
 
     def command(self, opcode: Opcode, **args: int) -> dict:
@@ -351,6 +359,7 @@ class CanInterface(InterfaceBase):
 
     def _send_command(self, opcode: Opcode, args: dict[str, int]) -> None:
         self._send(*frames.encode("Command", {"Opcode": int(opcode), **args, "Session": self.session}, self.ids.node))
+        self._commanded_at = time.perf_counter()
 
     def _send(self, frame_id: int, data: bytes) -> None:
         try:

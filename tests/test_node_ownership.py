@@ -105,6 +105,19 @@ def test_an_owner_not_heard_from_for_the_lease_loses_its_claim(node, monkeypatch
             owner.clock.start()
 
 
+def test_an_owner_that_polls_while_it_waits_keeps_its_claim(node, monkeypatch):
+    url, rig = node
+    with drivers.connect(url, DEMO) as owner, drivers.connect(url, DEMO) as other:
+        owner.mux.configure(["y0"])
+        heard = rig._owner_heard
+        monkeypatch.setattr(drivers.interface, "OWNER_LEASE_S", 0.0)  # every poll is "a third of the lease" late
+        while rig._owner_heard == heard:  # the node has taken the poll's STATUS
+            owner.poll(0.01)
+        monkeypatch.setattr(drivers.interface, "OWNER_LEASE_S", 3.0)
+        with pytest.raises(NodeInUse):
+            other.mux.configure(["y1"])
+
+
 def test_a_tool_without_a_session_configures_only_a_free_node(node):
     url, rig = node
     with drivers.connect(url, DEMO, node=1) as tool:
