@@ -14,7 +14,7 @@ from bench.session import open_rig
 from drivers.errors import BadValue, BenchError, FrameLost, MuxSlip, ProfileError, RigFault
 from drivers.frames import ClockMode, NodeState, Opcode
 from drivers.transports.virtual import CopyingVirtualBus
-from virtual_rig import profiles
+from drivers import profiles
 from virtual_rig.node import RigNode
 from virtual_rig.plants import make_plant
 from drivers.profiles import load_profile

@@ -17,7 +17,7 @@ from bench.session import open_rig
 from drivers import frames
 from drivers.errors import RigFault
 from drivers.interface import HEARTBEAT_DEAD_MAX_S, HEARTBEAT_DEAD_S
-from virtual_rig.profiles import load_profile
+from drivers.profiles import load_profile
 
 DEMO = load_profile("demo")
 STALL_S = 0.7  # longer than HEARTBEAT_DEAD_S: the node sends no heartbeat meanwhile

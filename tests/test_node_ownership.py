@@ -21,7 +21,7 @@ import virtual_rig.node
 from bench.session import EmbeddedNode, rig_process
 from drivers.errors import NodeInUse
 from drivers.frames import DBC_PATH, NodeState
-from virtual_rig.profiles import load_profile
+from drivers.profiles import load_profile
 
 DEMO = load_profile("demo")
 
