@@ -36,13 +36,16 @@ def schemes() -> list[str]:
 def split_url(url: str) -> tuple[str, str]:
     """``"udp_multicast:ff11::1"`` → ``("udp_multicast", "ff11::1")``; bad scheme → BadValue."""
     scheme, _, spec = url.partition(":")
-    if scheme not in _TRANSPORTS:
-        raise BadValue("transport", url, f"a URL starting with one of {schemes()}")
+    if scheme not in _TRANSPORTS and scheme not in can.interfaces.VALID_INTERFACES:
+        raise BadValue("transport", url, f"a URL starting with one of {schemes()} or a python-can interface name")
     return scheme, spec
 
 
 def open_bus(url: str) -> can.BusABC:
     """Open the python-can bus a transport URL names."""
     scheme, spec = split_url(url)
+    if scheme not in _TRANSPORTS:  # any other python-can interface, by its own name (pcan:, slcan:, …)
+        from drivers.transports import python_can
+        return python_can.open_bus(url)
     module: Transport = importlib.import_module(_TRANSPORTS[scheme])  # type: ignore[assignment]
     return module.open_bus(spec)
