@@ -13,6 +13,8 @@ from typing import TYPE_CHECKING, Any
 from bench.cli.run import seed
 
 if TYPE_CHECKING:
+    import can
+
     from virtual_rig.node import RigNode
 
 
@@ -29,6 +31,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                        help="serve the SCPI face behind a Prologix-compatible GPIB controller instead of a bus: "
                             "on a new pseudo-terminal, or on 127.0.0.1:PORT (tcp:0 picks a free port); "
                             "repeatable; each face's gpib: URL is printed on stderr")
+    serve.add_argument("--slcan", choices=["pty"], default=None,
+                       help="serve the bus face as a Lawicel/slcan USB-CAN adapter (a CANable) on a new "
+                            "pseudo-terminal; its slcan: URL is printed on stderr")
     serve.add_argument("--gpib-addr", type=int, default=5, help="primary GPIB address of the rig (default 5)")
     serve.add_argument("--node", type=int, default=1, help="node id 1..15 (default 1)")
     serve.add_argument("--seed", type=seed, default=0, help="noise and fault seed (default 0)")
@@ -41,10 +46,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def _serve(args: argparse.Namespace) -> int:
-    if (args.transport is None) == (args.gpib is None):
+    faces = [name for name in ("transport", "gpib", "slcan") if getattr(args, name) is not None]
+    if len(faces) != 1:
         from drivers.errors import BadValue
-        raise BadValue("bench rig serve", "--transport and --gpib" if args.gpib else "neither",
-                       "exactly one of --transport URL or --gpib pty|tcp:PORT")
+        raise BadValue("bench rig serve", " and ".join(f"--{name}" for name in faces) or "neither",
+                       "exactly one of --transport URL, --gpib pty|tcp:PORT or --slcan pty")
     if args.gpib is not None:
         return _serve_gpib(args)
     import drivers
@@ -53,7 +59,12 @@ def _serve(args: argparse.Namespace) -> int:
     from virtual_rig.profiles import load_profile
 
     profile = load_profile(args.rig)
-    bus = drivers.open_bus(args.transport)
+    if args.slcan is not None:
+        from virtual_rig.slcan_server import SlcanPtyBus
+        bus: can.BusABC = SlcanPtyBus()
+        where = f"slcan:{bus.path}"
+    else:
+        bus, where = drivers.open_bus(args.transport), args.transport
     try:
         node = RigNode(bus, profile, make_plant(profile, args.seed), node=args.node, seed=args.seed, faults=args.fault)
     except BaseException:
@@ -62,7 +73,7 @@ def _serve(args: argparse.Namespace) -> int:
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
-    print(f"serving rig {profile.name!r} as node {args.node} on {args.transport}", file=sys.stderr, flush=True)
+    print(f"serving rig {profile.name!r} as node {args.node} on {where}", file=sys.stderr, flush=True)
     node.serve(stop)
     print(f"stopped at tick {node.tick}; faults fired {node.fault_counts()}", file=sys.stderr)
     if args.fault_record is not None:
