@@ -17,6 +17,7 @@ bench's); the bench sees a slip as a late scan.
 
 from __future__ import annotations
 
+import math
 import tempfile
 import threading
 import time
@@ -33,7 +34,8 @@ from bench.procedures.base import CyclePlan
 from bench.procedures.play import Play
 from bench.runner import RunOptions, Runner, jitter_us
 from bench.session import EMBEDDED, embedded_url, open_rig, resolve_profile
-from drivers.errors import BenchError
+from drivers.errors import BadValue, BenchError
+from drivers.frames import SLOTS_PER_BLOCK
 from logs.writer import RunLog
 
 Progress = Callable[[str], None]
@@ -195,8 +197,11 @@ def realtime(transport: str, rate_hz: float, seconds: float, embedded: bool, rig
         codes = session.profile.safe_codes.tolist()
         exchange = session.iface.exchange
         stamps = np.empty(n)
+        counters = getattr(session.iface, "counters", None)
+        frames_before = _frames(counters)
         for i in range(n):
             stamps[i] = exchange(codes).received
+        frames = _frames(counters)
         node = session.node
         overruns = node.overruns if node is not None else _heartbeat_overruns(session.iface)
         interval = session.iface.interval_s
@@ -204,7 +209,14 @@ def realtime(transport: str, rate_hz: float, seconds: float, embedded: bool, rig
     return {"p50_us": stats["jitter_p50_us"], "p99_us": stats["jitter_p99_us"], "max_us": stats["jitter_max_us"],
             "ticks": n, "overruns": overruns, "overrun_pct": round(100.0 * overruns / n, 3),
             "late_scans": int(np.sum(np.diff(stamps) > 1.5 * interval)),
-            "node_slips": node.slips if node is not None else None}
+            "node_slips": node.slips if node is not None else None,
+            # CAN frames the bench sent and took per tick (DAC, scan blocks, heartbeats): None off CAN.
+            "frames_per_tick": None if frames is None else round((frames - frames_before) / n, 3)}
+
+
+def _frames(counters: Any) -> int | None:
+    frames_tx = getattr(counters, "frames_tx", None)
+    return None if frames_tx is None else frames_tx + counters.frames_rx
 
 
 def timer_floor(rate_hz: float, seconds: float) -> dict[str, float]:
@@ -238,11 +250,69 @@ def _heartbeat_overruns(iface: drivers.CanInterface) -> int:
 RATES_HZ = (500.0, 1000.0, 2000.0)
 """Default realtime rates (SPEC §11)."""
 
+# --- classic CAN timing ----------------------------------------------------------------------
+DEFAULT_BITRATE = 1_000_000
+"""The bitrate a bus-load figure is stated for unless told (bit/s): the fastest classic CAN."""
+CHECKED_BITRATES = (500_000, 1_000_000)
+"""The classic CAN bitrates `bench perf` checks every realtime rate's traffic against (bit/s)."""
+
+
+def frame_bits(data_bytes: int = 8, extended: bool = False) -> int:
+    """Worst-case length of one classic CAN data frame on the wire, bits, interframe space included.
+
+    Standard (11-bit) ID, n data bytes: 47 + 8n bits of fields (SOF 1, ID 11, RTR 1, IDE 1, r0 1,
+    DLC 4, data 8n, CRC 15, CRC delimiter 1, ACK 2, EOF 7, intermission 3), of which the 34 + 8n
+    from SOF to the end of the CRC are stuffed: at worst one stuff bit after every four, the
+    first of them after five, so ⌊(34 + 8n − 1) / 4⌋ more (Davis, Burns, Bril & Lukkien 2007,
+    "CAN schedulability analysis: refuted, revisited and revised", eq. 2). Extended (29-bit)
+    ID: 67 + 8n and ⌊(54 + 8n − 1) / 4⌋. Every frame of the bench carries 8 bytes: 135 bits.
+    """
+    if not 0 <= data_bytes <= 8:
+        raise BadValue("classic CAN data length", data_bytes, "0..8 bytes")
+    fixed, stuffed = (67, 54) if extended else (47, 34)
+    return fixed + 8 * data_bytes + (stuffed + 8 * data_bytes - 1) // 4
+
+
+def bus_load(frames_per_s: float, bitrate: int = DEFAULT_BITRATE, data_bytes: int = 8) -> float:
+    """The share of a classic CAN bus at ``bitrate`` (bit/s) that ``frames_per_s`` worst-case
+    frames of ``data_bytes`` would occupy (1.0: the bus is full; above it, the traffic cannot fit)."""
+    return frames_per_s * frame_bits(data_bytes) / bitrate
+
+
+def url_bitrate(url: str) -> int:
+    """The ``bitrate=`` of a transport URL (``pcan:PCAN_USBBUS1?bitrate=500000``), else `DEFAULT_BITRATE`."""
+    _, _, query = url.partition("?")
+    for key, _, value in (pair.partition("=") for pair in query.split("&")):
+        if key == "bitrate" and value.isdigit() and int(value) > 0:
+            return int(value)
+    return DEFAULT_BITRATE
+
+
+def format_bitrate(bitrate: int) -> str:
+    """``1000000`` → ``"1 Mbit/s"``, ``500000`` → ``"500 kbit/s"``."""
+    return f"{bitrate / 1e6:g} Mbit/s" if bitrate >= 1_000_000 else f"{bitrate / 1e3:g} kbit/s"
+
+
+def can_fit(rate_hz: float, frames_per_tick: float, bitrates: tuple[int, ...] = CHECKED_BITRATES
+            ) -> dict[str, dict[str, float | bool]]:
+    """Whether a realtime rate's measured traffic fits classic CAN buses: per bitrate, the
+    worst-case load in % (`bus_load`) and ``fits`` (load ≤ 100 %)."""
+    out: dict[str, dict[str, float | bool]] = {}
+    for bitrate in bitrates:
+        load = bus_load(rate_hz * frames_per_tick, bitrate)
+        out[str(bitrate)] = {"load_pct": round(100.0 * load, 1), "fits": load <= 1.0}
+    return out
+
 
 def run_all(transport: str = EMBEDDED, ticks: int = 20000, realtime_s: float = 10.0,
             rates: tuple[float, ...] = RATES_HZ, rig_process: Any = None, repeats: int = 3,
-            progress: Progress | None = None, embedded: bool | None = None, rig: str = "demo") -> dict[str, Any]:
+            progress: Progress | None = None, embedded: bool | None = None, rig: str = "demo",
+            bitrate: int | None = None) -> dict[str, Any]:
     """Every measurement of SPEC §11 on one transport; ``rig_process()`` serves the rig when remote.
+
+    Beside them, classic CAN timing: the load the pipelined stream's traffic would put on a
+    bus at ``bitrate`` (``stream_can_load_pct``), and per realtime rate whether its traffic fits
+    a 500 kbit/s and a 1 Mbit/s bus (``can_bus``, `can_fit`), worst-case frames (`frame_bits`).
 
     The throughput figures are interleaved ``repeats`` times and the median of each is kept,
     so a passing load on the machine shifts all of them together rather than one alone.
@@ -258,8 +328,11 @@ def run_all(transport: str = EMBEDDED, ticks: int = 20000, realtime_s: float = 1
         progress: called with a line of text before each measurement.
         embedded: start the rig in this process (default: when no ``rig_process`` is given).
         rig: the rig profile the rig measurements run on (raw round trips need none).
+        bitrate: the bitrate the stream's load is stated for, bit/s (default: the URL's
+            ``bitrate=``, else 1 Mbit/s).
     """
     say = progress or (lambda _: None)
+    bitrate = url_bitrate(transport) if bitrate is None else bitrate
     embedded = rig_process is None if embedded is None else embedded
     runs: dict[str, list[float]] = {"raw_roundtrip_hz": [], "lockstep_nolog_hz": [], "lockstep_hz": [],
                                     "stream_hz": [], "plant_steps_hz": [], "log_samples_hz": []}
@@ -285,6 +358,9 @@ def run_all(transport: str = EMBEDDED, ticks: int = 20000, realtime_s: float = 1
                 except BenchError as exc:  # one rate the machine could not hold costs only its row
                     say(f"realtime {rate:g} Hz failed: {exc}")
                     figures = {"error": str(exc)}
+                if figures.get("frames_per_tick") is not None:
+                    figures["can_bus"] = can_fit(rate, figures["frames_per_tick"],
+                                                 tuple(sorted({*CHECKED_BITRATES, bitrate})))
                 out["realtime"][f"{rate:g}"] = {**figures, **timer_floor(rate, realtime_s)}
     for key, values in runs.items():
         out[key] = round(float(np.median(values)), 1)
@@ -295,6 +371,11 @@ def run_all(transport: str = EMBEDDED, ticks: int = 20000, realtime_s: float = 1
     out["lockstep_vs_raw"] = round(out["lockstep_hz"] / raw, 3)
     out["stream_vs_raw"] = round(out["stream_hz"] / raw, 3)
     out["logging_cost_pct"] = round(100.0 * (1 - out["lockstep_hz"] / out["lockstep_nolog_hz"]), 1)
+    out["bitrate"] = bitrate
+    out["frame_bits"] = frame_bits()
+    if not transport.startswith("gpib:"):  # a stream tick is a DAC frame and the scan's blocks
+        blocks = math.ceil((1 + len(resolve_profile(rig).adcs)) / SLOTS_PER_BLOCK)  # REF in slot 0
+        out["stream_can_load_pct"] = round(100.0 * bus_load(out["stream_hz"] * (1 + blocks), bitrate), 1)
     return out
 
 

@@ -8,10 +8,13 @@ from typing import Any
 from rich.text import Text
 from textual.widgets import Static
 
-# A classic 11-bit CAN frame with 8 data bytes is about 125 bits on the wire with stuffing;
-# the bus-load figure assumes that and a 1 Mbit/s bus, the fastest classic CAN.
-_BITS_PER_FRAME = 125
-_BITRATE = 1_000_000
+from bench.perf import bus_load, format_bitrate, url_bitrate
+
+# The bus-load figure is the share of a classic CAN bus (the transport URL's bitrate=, else
+# 1 Mbit/s) that the frames/s would take as worst-case 8-byte frames (`bench.perf.frame_bits`).
+# On the bench's own network transports no CAN bus exists: there it is what the traffic would
+# need of one ("would be"); on a real interface it is the load it puts on that bus.
+_NOT_A_CAN_BUS = ("virtual", "udp_multicast")
 _HEARTBEAT_LATE_S = 0.5
 _RATE_WINDOW_S = 1.0
 _FAULT_COUNTERS = ("lost", "duplicate", "out_of_order", "resyncs", "resent", "timeouts",
@@ -66,8 +69,7 @@ class RigPanel(Static):
         tick = s.get("tick")
         rows.add_row("tick", "stopped" if tick is None else str(tick))
         fps = self.frames_per_s
-        rows.add_row("frames/s", "—" if fps is None else
-                     f"{fps:,.0f}  ≈ {fps * _BITS_PER_FRAME / _BITRATE:.0%} of 1 Mbit/s")
+        rows.add_row("frames/s", "—" if fps is None else f"{fps:,.0f}  {_load_text(fps, s.get('transport', ''))}")
         rows.add_row("overruns", str(s.get("overruns", 0)))
         counters = s.get("counters", {})
         rows.add_row("MUX slips", str(counters.get("mux_slips", 0)))
@@ -78,6 +80,12 @@ class RigPanel(Static):
         elif "dac" in s:
             rows.add_row("DAC", Text(s.get("dac_error", "read back between runs"), style="dim"))
         return rows.text
+
+
+def _load_text(frames_per_s: float, transport: str) -> str:
+    bitrate = url_bitrate(transport)
+    load = f"{bus_load(frames_per_s, bitrate):.0%} of a {format_bitrate(bitrate)} CAN bus"
+    return f"would be {load}" if transport.partition(":")[0] in _NOT_A_CAN_BUS else f"≈ {load}"
 
 
 def _frames(status: Mapping[str, Any]) -> int:

@@ -23,6 +23,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--repeats", type=int, default=3, help="interleaved repetitions, median kept (default 3)")
     p.add_argument("--in-process", action="store_true",
                    help="serve the rig from a thread of this process even on a cross-process transport")
+    p.add_argument("--bitrate", type=int, default=None, metavar="BIT_PER_S",
+                   help="classic CAN bitrate the stream's bus load is stated for (default: the transport "
+                        "URL's bitrate=, else 1000000); every realtime rate is also checked against 500 k and 1 M")
     p.add_argument("--json", action="store_true", help="print the figures as one JSON object")
     p.add_argument("--soak", type=int, default=None, metavar="CYCLES",
                    help="instead: CYCLES lockstep play cycles with logging, reporting RSS and per-tick time")
@@ -55,6 +58,8 @@ def _perf(args: argparse.Namespace) -> int:
             raise BadValue("--rates", rate, f"{1.0 / INTERVAL_MAX_S:g}..{1.0 / INTERVAL_MIN_S:g} Hz")
     if args.ticks < 10 or args.realtime_seconds <= 0:
         raise BadValue("--ticks/--realtime-seconds", (args.ticks, args.realtime_seconds), "ticks ≥ 10, seconds > 0")
+    if args.bitrate is not None and not 10_000 <= args.bitrate <= 1_000_000:
+        raise BadValue("--bitrate", args.bitrate, "a classic CAN bitrate, 10000..1000000 bit/s")
     if args.repeats < 1:
         raise BadValue("--repeats", args.repeats, "at least 1")
 
@@ -67,7 +72,7 @@ def _perf(args: argparse.Namespace) -> int:
         remote = args.transport != EMBEDDED and not args.in_process
         serve = (lambda: rig_process(args.rig, args.transport)) if remote else None
         figures = perf.run_all(args.transport, args.ticks, args.realtime_seconds, rates, rig_process=serve,
-                               repeats=args.repeats, progress=progress, rig=args.rig)
+                               repeats=args.repeats, progress=progress, rig=args.rig, bitrate=args.bitrate)
     if args.json:
         print(json.dumps(figures))
         return 0
@@ -77,6 +82,8 @@ def _perf(args: argparse.Namespace) -> int:
 
 def format_table(f: dict) -> str:
     """The figures as a plain-text table."""
+    from bench.perf import format_bitrate
+
     lines = [f"transport {f['transport']}, rig {f['rig']}, {f['ticks']} ticks per measurement, median of {f['repeats']}",
              f"{'raw link round trips':<40}{f['raw_roundtrip_hz']:>12.0f} /s   runs "
              + ", ".join(f"{v:.0f}" for v in f["runs"]["raw_roundtrip_hz"]),
@@ -85,6 +92,8 @@ def format_table(f: dict) -> str:
              f"{'lockstep exchange, no logging':<40}{f['lockstep_nolog_hz']:>12.0f} /s",
              f"{'lockstep exchange, with logging':<40}{f['lockstep_hz']:>12.0f} /s   {f['lockstep_vs_raw']:.2f} × raw",
              f"{'pipelined stream, with logging':<40}{f['stream_hz']:>12.0f} /s   {f['stream_vs_raw']:.2f} × raw",
+             *([f"{'  as classic CAN traffic it would be':<40}{f['stream_can_load_pct']:>12.1f} % of a "
+                f"{format_bitrate(f['bitrate'])} bus"] if "stream_can_load_pct" in f else []),
              f"{'cost of logging (lockstep)':<40}{f['logging_cost_pct']:>12.1f} %",
              f"{'plant-only simulation':<40}{f['plant_steps_hz']:>12.0f} intervals/s",
              f"{'MCAP logging':<40}{f['log_samples_hz']:>12.0f} samples/s",
@@ -97,4 +106,14 @@ def format_table(f: dict) -> str:
             continue
         lines.append(f"{rate + ' Hz':<12}{r['p50_us']:>10.1f}{r['p99_us']:>10.1f}{r['max_us']:>10.1f}"
                      f"{r['overruns']:>10}{r['overrun_pct']:>8.3f}{r['late_scans']:>12}{timer}")
+    fits = {rate: r["can_bus"] for rate, r in f["realtime"].items() if "can_bus" in r}
+    if fits:
+        bitrates = sorted({int(b) for r in fits.values() for b in r})
+        lines.append(f"classic CAN: the load each rate's traffic (the frames it took per tick) would put on a bus, "
+                     f"worst-case {f['frame_bits']}-bit frames (8 data bytes, 11-bit ID, stuffing)")
+        lines.append(f"{'rate':<12}{'frames/tick':>12}" + "".join(f"{format_bitrate(b):>20}" for b in bitrates))
+        for rate, by_bitrate in fits.items():
+            cells = "".join(f"{by_bitrate[str(b)]['load_pct']:>11.1f} % "
+                            f"{'fits' if by_bitrate[str(b)]['fits'] else 'over':>5}" for b in bitrates)
+            lines.append(f"{rate + ' Hz':<12}{f['realtime'][rate]['frames_per_tick']:>12.2f}{cells}")
     return "\n".join(lines)

@@ -56,11 +56,13 @@ chmod +x "$work/init.sh"
 echo "run_in_uml: booting $("$uml" --version 2>/dev/null | head -1 || echo linux.uml) (user-mode Linux, hostfs root) to run: pytest $*"
 start=$(date +%s)
 # A guest that never powers off (it cannot, but a hung test could keep it) is stopped after 15 minutes.
-timeout 900 "$uml" mem=768M rootfstype=hostfs rw init="$work/init.sh" con0=fd:0,fd:1 con=null \
-    </dev/null >"$work/console.log" 2>&1 || true
+# The kernel's own exit status is not the tests' (it may abort on its way down): the rc file is.
+uml_status=0
+(timeout 900 "$uml" mem=768M rootfstype=hostfs rw init="$work/init.sh" con0=fd:0,fd:1 con=null \
+    </dev/null >"$work/console.log" 2>&1) 2>/dev/null || uml_status=$?
 elapsed=$(( $(date +%s) - start ))
 if [ ! -s "$work/rc" ]; then
-    echo "run_in_uml: the guest did not run pytest (${elapsed} s); its setup log and console:" >&2
+    echo "run_in_uml: the guest did not run pytest (linux.uml exit $uml_status after ${elapsed} s); its setup log and console:" >&2
     cat "$work/setup.log" "$work/console.log" >&2 2>/dev/null || true
     cat "$work/pytest.out" >&2 2>/dev/null || true
     exit 70
