@@ -87,7 +87,9 @@ class SlcanPtyBus(can.BusABC):
         return (self._received.pop(0) if self._received else None), False
 
     def shutdown(self) -> None:
-        """Close the pty."""
+        """Close the pty (once: the node's serve loop and its caller may both shut it down)."""
+        if self._is_shutdown:
+            return
         super().shutdown()
         self._selector.close()
         os.close(self._master)
