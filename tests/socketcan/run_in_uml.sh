@@ -37,9 +37,11 @@ if [ -z "$modules" ] || [ ! -e "$modules/drivers/net/can/vcan.ko" ]; then
     exit 77
 fi
 command=("$python" -m pytest -p no:cacheprovider --basetemp=@WORK@/pytest -v)
+what="pytest"
 if [ "${1:-}" = "--run" ]; then
     shift
     command=()
+    what="${1:?run_in_uml: --run needs a command}"
 elif [ "$#" -eq 0 ]; then
     set -- -m socketcan tests/socketcan tests/test_core_crossprocess.py
 fi
@@ -78,12 +80,12 @@ uml_status=0
     </dev/null >"$work/console.log" 2>&1) 2>/dev/null || uml_status=$?
 elapsed=$(( $(date +%s) - start ))
 if [ ! -s "$work/rc" ]; then
-    echo "run_in_uml: the guest did not run the command (linux.uml exit $uml_status after ${elapsed} s); its setup log and console:" >&2
+    echo "run_in_uml: the guest did not run $what (linux.uml exit $uml_status after ${elapsed} s); its setup log and console:" >&2
     cat "$work/setup.log" "$work/console.log" >&2 2>/dev/null || true
     cat "$work/pytest.out" >&2 2>/dev/null || true
     exit 70
 fi
 cat "$work/pytest.out"
 rc="$(cat "$work/rc")"
-echo "run_in_uml: ${command[*]:+pytest}${command[*]:-the command} exited $rc inside user-mode Linux; boot, tests and power-off took ${elapsed} s"
+echo "run_in_uml: $what exited $rc inside user-mode Linux; boot, tests and power-off took ${elapsed} s"
 exit "$rc"

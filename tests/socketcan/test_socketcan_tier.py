@@ -6,7 +6,9 @@ every system call of the guest is trapped (about 1,500 frames/s), so each run he
 The outside clients are the ecosystem's own: can-utils' ``candump`` and ``cangen``, and
 cantools decoding a capture against ``drivers/bench.dbc``.
 
-Each test uses a node id of its own, so one test's rig never answers another's bench.
+One demo rig process (node 1, whose IDs are the DBC's own) serves the tests that only run on
+it, since under UML each process start costs seconds; the mill and the rig that is killed
+have processes and node ids of their own.
 """
 
 from __future__ import annotations
@@ -85,18 +87,23 @@ def _process(*argv: str) -> Iterator[subprocess.Popen]:
         proc.stderr.close()
 
 
-def test_play_over_vcan0_against_a_rig_process(tmp_path, capsys):
-    with rig_process("demo", URL, node=2, seed=3):
-        code, result = _run(capsys, "run", "play", "--transport", URL, "--node", "2", "--cycles", "2",
-                            "--out", str(tmp_path / "play.mcap"))
+@pytest.fixture(scope="module")
+def demo_rig() -> Iterator[str]:
+    """``bench rig serve --rig demo --transport socketcan:vcan0 --node 1`` for the module; yields the node."""
+    with rig_process("demo", URL, node=1, seed=3):
+        yield "1"
+
+
+def test_play_over_vcan0_against_a_rig_process(demo_rig, tmp_path, capsys):
+    code, result = _run(capsys, "run", "play", "--transport", URL, "--node", demo_rig, "--cycles", "2",
+                        "--out", str(tmp_path / "play.mcap"))
     assert code == 0 and result["verdict"] == "ok" and result["cycles"] == 2 and result["ticks"] == 502
     assert result["link"]["lost"] == result["link"]["timeouts"] == result["link"]["bad_frames"] == 0
 
 
-def test_learn_over_vcan0_lowers_the_peak_error_cycle_by_cycle(tmp_path, capsys):
-    with rig_process("demo", URL, node=3, seed=3):
-        code, result = _run(capsys, "run", "learn", "--transport", URL, "--node", "3", "--learn-cycles", "3",
-                            "--bounds", "0", "--out", str(tmp_path / "learn.mcap"))
+def test_learn_over_vcan0_lowers_the_peak_error_cycle_by_cycle(demo_rig, tmp_path, capsys):
+    code, result = _run(capsys, "run", "learn", "--transport", URL, "--node", demo_rig, "--learn-cycles", "3",
+                        "--bounds", "0", "--out", str(tmp_path / "learn.mcap"))
     # --bounds 0: never "tuned", so three updates run (and a cycle measuring the last) and the
     # verdict says it did not converge.
     assert code == 1 and result["verdict"] == "not-converged" and result["cycles"] == 4, result
@@ -108,20 +115,20 @@ def test_learn_over_vcan0_lowers_the_peak_error_cycle_by_cycle(tmp_path, capsys)
 def test_identify_the_mill_over_vcan0(tmp_path, capsys):
     with rig_process("mill", URL, node=4):
         code, result = _run(capsys, "run", "identify", "--rig", "mill", "--transport", URL, "--node", "4",
-                            "--register", "7", "--hold", "2", "--out", str(tmp_path / "identify.mcap"))
+                            "--register", "6", "--hold", "2", "--out", str(tmp_path / "identify.mcap"))
     assert code == 0 and result["verdict"] == "ok" and result["clock_hz"] == 100.0, result
     assert {"order", "a", "b", "fit_pct"} <= set(result)
 
 
-def test_a_candump_capture_of_a_run_decodes_frame_by_frame_against_the_dbc(tmp_path, capsys):
+def test_a_candump_capture_of_a_run_decodes_frame_by_frame_against_the_dbc(demo_rig, tmp_path, capsys):
     """Node 1: its IDs are the DBC's own, so cantools decodes the capture with no mapping of ours."""
     candump = _need("candump")
     db = cantools.database.load_file(str(DBC_PATH))
-    with rig_process("demo", URL, node=1, seed=5), _process("stdbuf", "-oL", candump, "-L", CHANNEL) as dump:
+    with _process("stdbuf", "-oL", candump, "-L", CHANNEL) as dump:
         # candump is capturing once it prints a frame; the rig's 10 Hz heartbeat gives it one.
         first = dump.stdout.readline()
         assert first, dump.stderr.read().decode()
-        code, result = _run(capsys, "run", "play", "--transport", URL, "--node", "1", "--cycles", "1",
+        code, result = _run(capsys, "run", "play", "--transport", URL, "--node", demo_rig, "--cycles", "1",
                             "--out", str(tmp_path / "dumped.mcap"))
         dump.send_signal(signal.SIGINT)  # candump exits cleanly on SIGINT, flushing what it holds
         rest, _ = dump.communicate(timeout=30)
@@ -146,33 +153,41 @@ def test_a_candump_capture_of_a_run_decodes_frame_by_frame_against_the_dbc(tmp_p
     assert by_kind["Response"] == by_kind["Command"] > 0 and by_kind["Heartbeat"] > 0
 
 
-def _flood(count: int) -> list[str]:
-    """cangen: ``count`` frames of another node's scan block, random data, 1 ms apart."""
-    return [_need("cangen"), CHANNEL, "-I", f"{FOREIGN_ID:X}", "-L", "8", "-D", "r", "-g", "1",
-            "-n", str(count)]
+FLOOD = ["cangen", CHANNEL, "-I", f"{FOREIGN_ID:X}", "-L", "8", "-D", "r", "-g", "2", "-v"]
+"""cangen until stopped: another node's scan block, random data, 2 ms apart (under UML about
+what the run itself sends: one guest vCPU carries the flood, the rig and the bench), each frame
+it sends printed (-v), so it says how many it sent."""
 
 
-@pytest.mark.parametrize("url", [URL, f"{URL}?node=6"], ids=["filtered-in-python", "filtered-by-the-kernel"])
-def test_a_run_survives_a_cangen_flood_of_another_nodes_frames(url, tmp_path, capsys):
-    flood_frames = 3000
+@pytest.mark.parametrize("query", ["", "?node=1"], ids=["filtered-in-python", "filtered-by-the-kernel"])
+def test_a_run_survives_a_cangen_flood_of_another_nodes_frames(query, demo_rig, tmp_path, capsys):
+    _need("cangen")
+    end = can.Message(arbitration_id=FOREIGN_ID, data=b"\xee", is_extended_id=False)  # cangen's are 8 bytes
     seen: list[can.Message] = []
-    with rig_process("demo", URL, node=6, seed=3), _raw_bus(FOREIGN_ID) as counter:
+
+    def count_until_the_end_mark() -> None:
+        while (msg := _wait_frames(counter, 1)[0]).dlc != 1:
+            seen.append(msg)
+
+    with _raw_bus(FOREIGN_ID) as counter, can.Bus(interface="socketcan", channel=CHANNEL) as marker:
         # Counted as they come: a socket's receive buffer holds a few hundred frames, the flood is thousands.
-        counting = threading.Thread(target=lambda: seen.extend(_wait_frames(counter, flood_frames)), daemon=True)
+        counting = threading.Thread(target=count_until_the_end_mark, daemon=True)
         counting.start()
-        with _process(*_flood(flood_frames)) as flood:
+        with _process(*FLOOD) as flood:
             while not seen:  # the flood is on the bus before the run starts
-                assert counting.is_alive(), "no flood frame arrived"
+                assert counting.is_alive() and flood.poll() is None, "no flood frame arrived"
                 counting.join(timeout=0.01)
-            code, result = _run(capsys, "run", "play", "--transport", url, "--node", "6", "--cycles", "2",
-                                "--out", str(tmp_path / "flooded.mcap"))
-            flood_running_after_the_run = flood.poll() is None
-            assert flood.wait(timeout=120) == 0, flood.stderr.read().decode()
+            code, result = _run(capsys, "run", "play", "--transport", URL + query, "--node", demo_rig,
+                                "--cycles", "2", "--out", str(tmp_path / "flooded.mcap"))
+            assert flood.poll() is None, "the flood ended before the run did"
+            flood.send_signal(signal.SIGINT)  # cangen stops at once and exits cleanly
+            printed, errors = flood.communicate(timeout=30)
+        marker.send(end)
         counting.join(timeout=60)
-        assert counter.recv(timeout=0.2) is None
-    print(f"flood: {len(seen)} frames of id {FOREIGN_ID:#x} on {CHANNEL}, still flooding when the run ended: "
-          f"{flood_running_after_the_run}")
-    assert len(seen) == flood_frames
+    sent = len(printed.splitlines())
+    print(f"flood: cangen sent {sent} frames of id {FOREIGN_ID:#x} on {CHANNEL} during the run, {len(seen)} seen")
+    assert flood.returncode == 0, errors.decode()
+    assert not counting.is_alive() and len(seen) == sent > 100
     assert code == 0 and result["verdict"] == "ok" and result["ticks"] == 502
     assert result["link"]["lost"] == result["link"]["bad_frames"] == 0
 
@@ -186,19 +201,26 @@ def test_the_kernel_filter_passes_exactly_one_nodes_frames():
         return [ids.heartbeat, ids.command, ids.response, ids.dac, *(ids.adc_base | b for b in range(8))]
 
     sent = [i for node in range(1, 16) for i in frames_of(node)] + [0x7FF, 0x000, 0x387]
+    mark = b"filter\x07\x07"  # the module's demo rig also talks on vcan0: our frames carry this
     filtered = drivers.open_bus(f"{URL}?node=7")
     unfiltered = can.Bus(interface="socketcan", channel=CHANNEL)
     sender = can.Bus(interface="socketcan", channel=CHANNEL)
+
+    def next_of_ours(bus: can.BusABC) -> can.Message:
+        while (msg := _wait_frames(bus, 1)[0]).data != mark:
+            pass
+        return msg
+
     got_filtered, got_all = [], []
     try:
         assert filtered.filters == node_filters(7)
         for frame_id in sent:  # one at a time: a socket's receive buffer holds a few hundred frames
-            sender.send(can.Message(arbitration_id=frame_id, data=bytes(8), is_extended_id=False))
-            got_all += [m.arbitration_id for m in _wait_frames(unfiltered, 1)]
+            sender.send(can.Message(arbitration_id=frame_id, data=mark, is_extended_id=False))
+            got_all.append(next_of_ours(unfiltered).arbitration_id)
             if frame_id in frames_of(7):
-                got_filtered += [m.arbitration_id for m in _wait_frames(filtered, 1)]
-        sender.send(can.Message(arbitration_id=NodeIds(7).dac, data=bytes(8), is_extended_id=True))
-        assert _wait_frames(unfiltered, 1)[0].is_extended_id
+                got_filtered.append(_wait_frames(filtered, 1)[0].arbitration_id)
+        sender.send(can.Message(arbitration_id=NodeIds(7).dac, data=mark, is_extended_id=True))
+        assert next_of_ours(unfiltered).is_extended_id
         # Had the kernel let a foreign frame through, it would be waiting here (or above, out of order).
         assert filtered.recv(timeout=0.2) is None
     finally:
