@@ -11,13 +11,15 @@ bus exactly as hardware would.
 
 from __future__ import annotations
 
+import functools
 from typing import TYPE_CHECKING
 
+from drivers.counters import LinkCounters
 from drivers.errors import BadValue, BenchError, FrameLost, LinkTimeout, MuxSlip, ProfileError, RigFault
 from drivers.interface import CanInterface, StreamResult
 from drivers.profile import RigProfile
 from drivers.scan import Scan
-from drivers.transports import open_bus, schemes
+from drivers.transports import on_bad_frame, open_bus, schemes
 
 if TYPE_CHECKING:
     from drivers.gpib import GpibInterface
@@ -45,4 +47,11 @@ def connect(url: str, profile: RigProfile, node: int = 1, timeout_s: float = 0.5
         from drivers import gpib  # imported here: only GPIB users need the serial stack
 
         return gpib.connect(spec, profile, timeout_s=timeout_s)
-    return CanInterface(open_bus(url), profile, node=node, timeout_s=timeout_s, url=url)
+    iface = CanInterface(open_bus(url), profile, node=node, timeout_s=timeout_s, url=url)
+    on_bad_frame(iface.bus, functools.partial(_count_bad_frame, iface.counters))
+    return iface
+
+
+def _count_bad_frame(counters: LinkCounters) -> None:
+    """A frame the transport itself dropped (undecodable) is a bad frame of the link too."""
+    counters.bad_frames += 1

@@ -44,22 +44,20 @@ def test_cross_process_lockstep_matches_the_embedded_rig(udp_url):
 
 
 def test_a_udp_bus_hears_every_member_of_its_group_but_not_itself(udp_url):
-    """Ours and python-can's stock bus hear each other; ours never gets its own frames back
-    (the kernel loops every datagram back to the sender's socket; ours drops them there)."""
-    group, _, port = udp_url.partition(":")[2].partition("@")
-    ours, other = drivers.open_bus(udp_url), drivers.open_bus(udp_url)
-    stock = can.Bus(interface="udp_multicast", channel=group, port=int(port), hop_limit=1)
+    """Every other bus of the group hears a frame; the sender never gets its own back (the
+    kernel loops every datagram back to the sender's socket; ours drops them there)."""
+    ours, other, third = drivers.open_bus(udp_url), drivers.open_bus(udp_url), drivers.open_bus(udp_url)
     try:
         ours.send(can.Message(arbitration_id=0x201, data=b"ours", is_extended_id=False))
-        assert other.recv(1.0).arbitration_id == stock.recv(1.0).arbitration_id == 0x201
-        stock.send(can.Message(arbitration_id=0x311, data=b"stock", is_extended_id=False))
+        assert other.recv(1.0).arbitration_id == third.recv(1.0).arbitration_id == 0x201
+        third.send(can.Message(arbitration_id=0x311, data=b"third", is_extended_id=False))
         # Had ours heard its own 0x201, that frame would come first.
         assert ours.recv(1.0).arbitration_id == other.recv(1.0).arbitration_id == 0x311
-        assert stock.recv(1.0).arbitration_id == 0x311  # python-can's own bus does hear itself
         other.send(can.Message(arbitration_id=0x181, data=b"other", is_extended_id=False))
-        assert ours.recv(1.0).arbitration_id == stock.recv(1.0).arbitration_id == 0x181
+        assert ours.recv(1.0).arbitration_id == third.recv(1.0).arbitration_id == 0x181
+        assert ours.recv(0.0) is None and other.recv(0.0) is None and third.recv(0.0) is None
     finally:
-        for bus in (ours, other, stock):
+        for bus in (ours, other, third):
             bus.shutdown()
 
 

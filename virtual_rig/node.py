@@ -23,6 +23,7 @@ from drivers.frames import ClockMode, FaultFlag, NodeIds, NodeState, Opcode, Sta
 from drivers.face import profile_crc
 from drivers.fault_spec import PLACEMENT_KEYS, FaultSpec
 from drivers.profile import CODE_MAX, CODE_MIN, INTERVAL_MAX_S, INTERVAL_MIN_S, MUX_GND, MUX_REF, RigProfile
+from drivers.transports import on_bad_frame
 from virtual_rig.faults import NODE_FAULTS, Trigger
 from virtual_rig.plant import Plant
 
@@ -64,6 +65,7 @@ class RigNode:
         self.overruns = 0
         self.slips = 0
         self.errors = 0
+        on_bad_frame(bus, self._count_error)  # datagrams the transport dropped undecoded count as errors too
         self.plant_error: str | None = None
         self.injected: Counter[str] = Counter()
         self._corrupted: dict[str, list[int]] = {name: [] for name in SPOILING_FAULTS}
@@ -188,6 +190,9 @@ class RigNode:
         self._send(*frames.encode("Heartbeat", {"State": int(self.state), "FaultFlags": flags,
                                                 "Tick": self.tick & 0xFFFF, "Overruns": self.overruns & 0xFFFF,
                                                 "Errors": self.errors & 0xFFFF}, self.ids.node))
+
+    def _count_error(self) -> None:
+        self.errors += 1
 
     def _on_frame(self, msg: can.Message) -> None:
         if msg.is_error_frame:

@@ -8,6 +8,7 @@ modules are imported lazily so optional dependencies stay optional (python-can's
 from __future__ import annotations
 
 import importlib
+from collections.abc import Callable
 from typing import Protocol
 
 import can
@@ -46,3 +47,13 @@ def open_bus(url: str) -> can.BusABC:
     scheme, spec = split_url(url)
     module: Transport = importlib.import_module(_TRANSPORTS[scheme])  # type: ignore[assignment]
     return module.open_bus(spec)
+
+
+def on_bad_frame(bus: can.BusABC, callback: Callable[[], None]) -> None:
+    """Have ``callback`` called for each datagram ``bus`` drops as no frame of the link.
+
+    Only a bus that decodes frames itself drops any (``udp_multicast``'s `GroupBus`, which
+    has an ``on_bad_frame`` attribute); on the others a bad frame reaches the receiver.
+    """
+    if hasattr(bus, "on_bad_frame"):
+        bus.on_bad_frame = callback
