@@ -23,6 +23,7 @@ _GROUPS = {
     "rig": ("bench.cli.rig", "serve a simulated rig on a bus"),
     "perf": ("bench.cli.perf", "measure round-trip, lockstep, stream and realtime figures"),
     "motion": ("bench.cli.motion", "inspect motions, check them against a rig, plot, study laws"),
+    "dbc": ("bench.cli.dbc", "write the DBC of a node id (1..15)"),
     "logs": ("logs.cli", "inspect, export, plot, verify and recover run logs"),
     "console": ("bench.cli.console", "open the operator console (the default command)"),
 }
