@@ -23,6 +23,7 @@ from typing import Any
 
 import numpy as np
 
+from bench.envelope import CommandLimiter
 from bench.fault_placement import CycleFault
 from bench.procedures.base import CycleData, CyclePlan, Procedure
 from bench.session import RigSession, safe_stop
@@ -109,6 +110,7 @@ class Runner:
         self._axes = profile.axes
         self._dac_index = [dac.index for dac, _ in self._axes]
         self._limits = [(dac.min_code, dac.max_code, dac.name) for dac, _ in self._axes]
+        self._limiter = CommandLimiter.for_profile(profile, session.iface.interval_s)  # closed-loop range and slew
         names = [a.name if a else None for a in session.iface.channels]
         try:
             self._feedback = [names.index(adc.name) for _, adc in self._axes]
@@ -227,7 +229,8 @@ class Runner:
         iface, node = self.session.iface, self.session.node
         out = {**self.procedure.result(), "verdict": s.verdict, "cycles": s.valid_cycles,
                "cycles_attempted": s.cycle, "ticks": s.ticks, "spoiled": dict(s.faults),
-               "link": iface.counters.as_dict()}
+               "link": iface.counters.as_dict(), "envelope_limited_ticks": dict(zip(self._limiter.names,
+                                                                                      self._limiter.limited_ticks))}
         injected = node.fault_counts() if node is not None else None
         blocks = -(-len(iface.channels) // SLOTS_PER_BLOCK)
         found = {**s.faults, "valve-stick": s.sticks} if s.sticks else s.faults
@@ -458,10 +461,12 @@ class Runner:
         row = self.session.profile.safe_codes.tolist()
         counters = iface.counters
         late_seen, late_rows = counters.late_commands, []
+        self._limiter.hold(self._held_row)
+        limited_before = self._limiter.total
         for i in range(plan.ticks):
             if self._estop.is_set():
                 break
-            codes = self._checked_tick(plan.control(i, scan), cycle, i)
+            codes = self._checked_tick(self._limiter.limit(plan.control(i, scan)), cycle, i)
             command[i] = codes
             for index, code in zip(self._dac_index, codes):
                 row[index] = code
@@ -474,6 +479,9 @@ class Runner:
             except (MuxSlip, FrameLost) as exc:
                 faults.append(exc)
                 scans.append(None)
+        if limited := self._limiter.total - limited_before:
+            self._event("envelope", f"{limited} axis-ticks of cycle {cycle} limited to the range and slew rate",
+                        {"cycle": cycle, "limited_ticks": limited})
         return command[:len(scans)], scans, faults, late_rows
 
     def _checked(self, table: np.ndarray, cycle: int) -> np.ndarray:

@@ -249,7 +249,8 @@ def test_plant_params_reach_the_embedded_rig_and_bad_keys_are_named(tmp_path, ca
     assert main(["run", "play", "--plant-param", "noise_codes", *quiet]) == 2
 
 
-@pytest.mark.parametrize("bad", [[4096, 2048], [float("nan"), 2048], ["x", 2048], [2048]])
+# A number beyond the range is no fault: the envelope limits it (tests/test_envelope.py).
+@pytest.mark.parametrize("bad", [[float("nan"), 2048], ["x", 2048], [2048]])
 def test_a_closed_loop_command_outside_the_limits_is_a_clear_fault(bad):
     class _Bad(_ClosedLoop):
         def plan_cycle(self, cycle):

@@ -65,6 +65,10 @@ class RigNode:
         self.overruns = 0
         self.slips = 0
         self.errors = 0
+        self.clamps = 0
+        self._hard_limits = [(CODE_MIN, CODE_MAX)] * len(self.dac_out)
+        for dac in profile.dacs:
+            self._hard_limits[dac.index] = (dac.min_code, dac.max_code)
         on_bad_frame(bus, self._count_error)  # datagrams the transport dropped undecoded count as errors too
         self.plant_error: str | None = None
         self.injected: Counter[str] = Counter()
@@ -209,6 +213,7 @@ class RigNode:
     def _on_dac(self, low: int, codes: tuple[int, int, int, int]) -> None:
         if self.state != NodeState.RUNNING:
             return
+        codes = self._clamped(codes)
         tick = frames.unwrap_tick(low, self.tick)
         self._last_dac_tick = self.tick
         if self.mode == ClockMode.REALTIME:
@@ -223,6 +228,16 @@ class RigNode:
         while self.tick in self._pending and self.state == NodeState.RUNNING:
             self.dac_out = self._pending.pop(self.tick)
             self._advance()
+
+    def _clamped(self, codes: tuple[int, int, int, int]) -> tuple[int, int, int, int]:
+        """The codes within each DAC's hard limits (the profile's min_code..max_code), as the
+        rig's own interlock holds them whatever the bench sends; each DAC frame clamped counts
+        in ``clamps`` and in the errors every heartbeat reports to the bench."""
+        held = tuple(min(max(code, lo), hi) for code, (lo, hi) in zip(codes, self._hard_limits))
+        if held != codes:
+            self.clamps += 1
+            self.errors += 1
+        return held
 
     def _realtime_tick(self, now: float) -> None:
         """Take the tick due at ``_next_tick_at`` (``now``: ``time.perf_counter()``, s).

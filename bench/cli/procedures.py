@@ -11,6 +11,7 @@ from typing import Any
 
 from bench.control import Reference, SelfTunerConfig
 from bench.control.identification import CRITERIA
+from bench.envelope import check_motion, check_table, enforce
 from bench.procedures.identify import SELECTIONS, Identify, IdentifySettings, clock_from_hold
 from bench.procedures.learn import VERNON_BOUNDS, Learn, LearnSettings
 from bench.procedures.play import Play
@@ -45,7 +46,9 @@ def load_sampled_motion(args: argparse.Namespace, rig: RigSession):
     if name is None:
         raise BadValue("--motion", None, f"a motion name or file (rig {rig.profile.name!r} names no default)")
     motion = load_motion(name, args.params)
-    return motion, motion.sample(rig.iface.interval_s, rig.profile)
+    sampled = motion.sample(rig.iface.interval_s, rig.profile)
+    args.beyond_limits = enforce(check_motion(sampled, rig.profile, f"motion {motion.name}"), args.allow_beyond_limits)
+    return motion, sampled
 
 
 def _play_options(p: argparse.ArgumentParser) -> None:
@@ -81,7 +84,10 @@ def _build_play(args: argparse.Namespace, rig: RigSession) -> Play:
     if args.table is not None:
         if args.params:
             raise BadValue("--param", args.param, "no motion parameters with --table (a saved table plays as it is)")
-        return _PlayWithMotion(str(args.table), read_table_file(args.table, len(rig.profile.axes)), args.cycles)
+        table = read_table_file(args.table, len(rig.profile.axes))
+        args.beyond_limits = enforce(check_table(table, rig.profile, rig.iface.interval_s, f"--table {args.table}"),
+                                     args.allow_beyond_limits)
+        return _PlayWithMotion(str(args.table), table, args.cycles)
     motion, sampled = load_sampled_motion(args, rig)
     return _PlayWithMotion(getattr(motion, "source", None), sampled.codes, args.cycles)
 
@@ -242,6 +248,8 @@ def _build_learn(args: argparse.Namespace, rig: RigSession) -> Learn:
         if initial.shape != sampled.codes.shape:
             raise BadValue(f"{where} shape", initial.shape,
                            f"{sampled.codes.shape}: the motion's samples and axes (same motion, parameters, interval)")
+        args.beyond_limits += enforce(check_table(initial, rig.profile, rig.iface.interval_s, where),
+                                      args.allow_beyond_limits)
         # The motion stays the reference (the target response); only the command starts tuned.
         proc.command, proc.best_command = initial.copy(), initial.copy()
     return proc

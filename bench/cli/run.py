@@ -80,6 +80,9 @@ def add_common(p: argparse.ArgumentParser, plays_motion: bool = True) -> None:
                        help="set a motion parameter, e.g. rise=1.5 (repeatable)")
     else:
         p.set_defaults(motion=None, param=[])  # no options, but every run's Namespace has them
+    g.add_argument("--allow-beyond-limits", action="store_true",
+                   help="run a motion or table beyond the profile's code range, velocity or acceleration limits "
+                        "(refused otherwise); what it breaks is logged and kept in the run's parameters")
     g.add_argument("--plant-param", action="append", default=[], metavar="KEY=VALUE",
                    help="override a [plant] key of the embedded rig's profile, e.g. payload_kg=16.2 or "
                         "axis2.mass_kg=40 (repeatable)")
@@ -163,6 +166,7 @@ def execute(args: argparse.Namespace, build: Callable[[argparse.Namespace, Any],
         # SIGTERM (a service manager, `kill`) stops the run like Ctrl-C: safe codes, log finished.
         signal.signal(signal.SIGTERM, _terminate)
     params = parse_params(args.param)
+    args.beyond_limits = []  # what a motion or table breaks of the envelope, when --allow-beyond-limits lets it run
     out = args.out or default_log_path(args.procedure, args.rig)
     armed, placed = split_faults(args.fault)
     with open_rig(args.rig, args.transport, seed=args.seed, mode=args.mode, interval_s=args.interval,
@@ -177,6 +181,9 @@ def execute(args: argparse.Namespace, build: Callable[[argparse.Namespace, Any],
         runner.log = log = RunLog(out, run=run_meta)
         interrupted = False
         attach(log, proc, "attachments")
+        for broken in args.beyond_limits:
+            print(f"warning: beyond the rig's limits (--allow-beyond-limits): {broken}", file=sys.stderr)
+            log.event({"t": 0.0, "kind": "beyond-limits", "message": broken, "data": {}})
         try:
             try:
                 runner.run()
