@@ -10,13 +10,14 @@ range a third time, whatever reaches it):
   check`` makes: a motion is judged by its laws' own derivatives; a table of codes has none,
   so it is given derivatives by differences (`table_as_motion`). A motion's steps between
   segments are not in its laws' derivatives (``mill-prbs`` holds, then steps 10 codes in a
-  sample); the same motion saved and replayed as a table is judged by its steps. A test that must go past
-  the limits says so (``--allow-beyond-limits``); the run then records what it broke.
+  sample); the same motion saved and replayed as a table is judged by its steps. A test that
+  must go past the limits says so (``--allow-beyond-limits``); the run then records what it
+  broke.
 - **While a closed loop runs** (`CommandLimiter`): each tick's codes, as the controller
-  computed them, are held within the range and to a slew rate of
-  `CLOSED_LOOP_SLEW_FACTOR` × ``max_velocity`` per tick. Limiting is counted; limiting that persists (`PERSISTENT_TICKS` ticks in a row on
-  one axis) is no transient the loop rides through but a loop that wants what the rig must
-  not do, and stops the run safely (`EnvelopeStop`).
+  computed them, are held within the range and to a slew rate of `CLOSED_LOOP_SLEW_FACTOR` ×
+  ``max_velocity`` per tick. Limiting is counted; limiting that persists (`PERSISTENT_TICKS`
+  ticks in a row on one axis) is no transient the loop rides through but a loop that wants
+  what the rig must not do, and stops the run safely (`EnvelopeStop`).
 
 Pure: no I/O; the runner logs and stops.
 """
@@ -177,7 +178,8 @@ class CommandLimiter:
     @classmethod
     def for_profile(cls, profile: RigProfile, interval_s: float, persistent_ticks: int = PERSISTENT_TICKS
                     ) -> CommandLimiter:
-        """The profile's range per axis, and `CLOSED_LOOP_SLEW_FACTOR` × its ``max_velocity`` as codes per tick of ``interval_s``."""
+        """The profile's range per axis; `CLOSED_LOOP_SLEW_FACTOR` × its ``max_velocity`` as codes per tick of ``interval_s``.
+        """
         slew = [CLOSED_LOOP_SLEW_FACTOR * dac.max_velocity / abs(dac.cal.slope) * interval_s if dac.max_velocity
                 else math.inf
                 for dac, _ in profile.axes]
