@@ -132,7 +132,9 @@ def fault_spec(case: Case) -> str:
 
 def procedure_args(case: Case) -> list[str]:
     """Short settings of each procedure (bounds 0: learn never stops early as tuned)."""
-    params = [f"--param={p}" for p in case.params]
+    # The short motions of `SHORT` (demo rise 0.2 s, robot 0.6 s) are faster than the rigs'
+    # profile limits allow: a test that goes past them says so.
+    params = [f"--param={p}" for p in case.params] + (["--allow-beyond-limits"] if case.params else [])
     if case.procedure == "play":
         return [*params, "--cycles", str(case.cycles)]
     if case.procedure == "learn":
