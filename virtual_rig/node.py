@@ -233,11 +233,14 @@ class RigNode:
         """The codes within each DAC's hard limits (the profile's min_code..max_code), as the
         rig's own interlock holds them whatever the bench sends; each DAC frame clamped counts
         in ``clamps`` and in the errors every heartbeat reports to the bench."""
-        held = tuple(min(max(code, lo), hi) for code, (lo, hi) in zip(codes, self._hard_limits))
-        if held != codes:
-            self.clamps += 1
-            self.errors += 1
-        return held
+        for code, (lo, hi) in zip(codes, self._hard_limits):
+            if not lo <= code <= hi:
+                break
+        else:
+            return codes  # every frame of a sound bench: a plain loop, no new tuple
+        self.clamps += 1
+        self.errors += 1
+        return tuple(min(max(code, lo), hi) for code, (lo, hi) in zip(codes, self._hard_limits))
 
     def _realtime_tick(self, now: float) -> None:
         """Take the tick due at ``_next_tick_at`` (``now``: ``time.perf_counter()``, s).
