@@ -16,7 +16,7 @@ import threading
 import time
 from collections.abc import Iterable, Iterator, Mapping
 from contextlib import contextmanager
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
 import drivers
@@ -61,6 +61,9 @@ class RigSession:
     first_scan: Scan
     node: RigNode | None = None
     """The embedded node (None when the rig is in another process)."""
+    beyond_limits: list[str] = field(default_factory=list)
+    """What the inputs of the run being built break of the profile's envelope, each as a
+    sentence: filled while a procedure is built with ``--allow-beyond-limits`` (`bench.start`)."""
 
 
 class EmbeddedNode:

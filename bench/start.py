@@ -63,6 +63,9 @@ class RunSettings:
     plant_param: list[str] = setting([], "override a [plant] key of the embedded rig's profile, e.g. "
                                      "payload_kg=16.2 or axis2.mass_kg=40 (repeatable)", parse=text_value,
                                      repeat=True, metavar="KEY=VALUE", scope="connection", group=_RIG)
+    allow_beyond_limits: bool = setting(False, "run a motion or table beyond the profile's code range, velocity or "
+                                        "acceleration limits (refused otherwise); what it breaks is logged",
+                                        scope="run", group=_RIG)
     window: int = setting(8, "DAC frames in flight when streaming", min=1, scope="run", group=_RIG)
     max_cycles: int = setting(1000, "hard cap on cycles attempted", min=1, scope="run", group=_RIG)
     out: Path | None = setting(None, "log file", parse=path, default_text="runs/<time>-<procedure>-<rig>.mcap",
@@ -230,6 +233,7 @@ def start_run(spec: ProcedureSpec, options: Any, run: RunSettings, session: RigS
     if isinstance(options, Mapping):
         options = spec.make_settings(options, rig=session.profile.name)
     _, placed = split_faults(run.fault)
+    session.beyond_limits = []
     procedure = spec.build(options, run, session)
     saves = getattr(options, spec.saves) if spec.saves else None
     # The runner checks its inputs (the scan list, placed faults) before a log file exists.
@@ -239,4 +243,6 @@ def start_run(spec: ProcedureSpec, options: Any, run: RunSettings, session: RigS
     out = run.out or default_log_path(spec.name, run.rig)
     log = RunLog(out, run=run_metadata(spec, options, run, session, **metadata))
     runner.log = feed(log) if feed is not None else log
+    for broken in session.beyond_limits:
+        runner.log.event({"t": 0.0, "kind": "beyond-limits", "message": broken, "data": {}})
     return RunHandle(spec, options, run, procedure, runner, log, out)

@@ -24,6 +24,7 @@ from drivers.frames import (CONFIGURING, NO_SESSION, OWNER_LEASE_S, REFUSED, Clo
 from drivers.face import profile_crc
 from drivers.fault_spec import PLACEMENT_KEYS, FaultSpec
 from drivers.profile import CODE_MAX, CODE_MIN, INTERVAL_MAX_S, INTERVAL_MIN_S, MUX_GND, MUX_REF, RigProfile
+from drivers.transports import on_bad_frame
 from virtual_rig.faults import NODE_FAULTS, Trigger
 from virtual_rig.plant import Plant
 
@@ -65,6 +66,11 @@ class RigNode:
         self.overruns = 0
         self.slips = 0
         self.errors = 0
+        self.clamps = 0
+        self._hard_limits = [(CODE_MIN, CODE_MAX)] * len(self.dac_out)
+        for dac in profile.dacs:
+            self._hard_limits[dac.index] = (dac.min_code, dac.max_code)
+        on_bad_frame(bus, self._count_error)  # datagrams the transport dropped undecoded count as errors too
         self.plant_error: str | None = None
         self.injected: Counter[str] = Counter()
         self._corrupted: dict[str, list[int]] = {name: [] for name in SPOILING_FAULTS}
@@ -195,6 +201,9 @@ class RigNode:
                                                 "Tick": self.tick & 0xFFFF, "Overruns": self.overruns & 0xFFFF,
                                                 "Errors": self.errors & 0xFFFF}, self.ids.node))
 
+    def _count_error(self) -> None:
+        self.errors += 1
+
     def _on_frame(self, msg: can.Message) -> None:
         if msg.is_error_frame:
             return
@@ -210,6 +219,7 @@ class RigNode:
     def _on_dac(self, low: int, codes: tuple[int, int, int, int]) -> None:
         if self.state != NodeState.RUNNING:
             return
+        codes = self._clamped(codes)
         tick = frames.unwrap_tick(low, self.tick)
         self._last_dac_tick = self.tick
         if self.mode == ClockMode.REALTIME:
@@ -224,6 +234,19 @@ class RigNode:
         while self.tick in self._pending and self.state == NodeState.RUNNING:
             self.dac_out = self._pending.pop(self.tick)
             self._advance()
+
+    def _clamped(self, codes: tuple[int, int, int, int]) -> tuple[int, int, int, int]:
+        """The codes within each DAC's hard limits (the profile's min_code..max_code), as the
+        rig's own interlock holds them whatever the bench sends; each DAC frame clamped counts
+        in ``clamps`` and in the errors every heartbeat reports to the bench."""
+        for code, (lo, hi) in zip(codes, self._hard_limits):
+            if not lo <= code <= hi:
+                break
+        else:
+            return codes  # every frame of a sound bench: a plain loop, no new tuple
+        self.clamps += 1
+        self.errors += 1
+        return tuple(min(max(code, lo), hi) for code, (lo, hi) in zip(codes, self._hard_limits))
 
     def _realtime_tick(self, now: float) -> None:
         """Take the tick due at ``_next_tick_at`` (``now``: ``time.perf_counter()``, s).

@@ -66,6 +66,8 @@ def execute(args: argparse.Namespace, spec: ProcedureSpec) -> int:
     with open_run_rig(run) as rig:
         handle = start_run(spec, settings_values(args, spec.settings), run, rig,
                            on_cycle=None if args.quiet else _progress)
+        for broken in rig.beyond_limits:
+            print(f"warning: beyond the rig's limits (--allow-beyond-limits): {broken}", file=sys.stderr)
         result = handle.run()
     report = {"procedure": spec.name, "rig": rig.profile.name, "transport": run.transport,
               "log": str(handle.out), **result}

@@ -12,6 +12,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from bench.envelope import check_motion, enforce
 from bench.motion import Motion, SampledMotion, load_motion, parse_params
 from bench.procedures.base import Attachment
 from bench.procedures.spec import path, setting, text_value
@@ -30,7 +31,18 @@ def load_sampled_motion(run: RunSettings, rig: RigSession, default: str | None =
     if name is None:
         raise BadValue("--motion", None, f"a motion name or file (rig {rig.profile.name!r} names no default)")
     motion = load_motion(name, parse_params(run.param))
-    return motion, motion.sample(rig.iface.interval_s, rig.profile)
+    sampled = motion.sample(rig.iface.interval_s, rig.profile)
+    within_envelope(check_motion(sampled, rig.profile, f"motion {motion.name}"), run, rig)
+    return motion, sampled
+
+
+def within_envelope(broken: list[BadValue], run: RunSettings, rig: RigSession) -> None:
+    """Refuse the first limit an input breaks (`bench.envelope`), unless the run allows it; then it is recorded.
+
+    Raises:
+        BadValue: the first of ``broken``, without ``--allow-beyond-limits``.
+    """
+    rig.beyond_limits += enforce(broken, run.allow_beyond_limits)
 
 
 def motion_attachment(source: str | Path | None) -> list[Attachment]:

@@ -28,7 +28,8 @@ from bench.procedures.learning import (
     repeatability_bounds,
     segment_errors,
 )
-from bench.procedures.inputs import load_sampled_motion, motion_attachment, motion_facts
+from bench.envelope import check_table
+from bench.procedures.inputs import load_sampled_motion, motion_attachment, motion_facts, within_envelope
 from bench.procedures.spec import ProcedureSpec, numbers, path, setting, text_value
 from bench.procedures.tablefile import TableOutput, parse_table
 from bench.procedures.window import DEFAULT_DECAY, DEFAULT_POINTS, window_table
@@ -360,6 +361,7 @@ def build(options: LearnOptions, run: RunSettings, rig: RigSession) -> Learn:
         if initial.shape != sampled.codes.shape:
             raise BadValue(f"{where} shape", initial.shape,
                            f"{sampled.codes.shape}: the motion's samples and axes (same motion, parameters, interval)")
+        within_envelope(check_table(initial, rig.profile, rig.iface.interval_s, where), run, rig)
         # The motion stays the reference (the target response); only the command starts tuned.
         proc.command, proc.best_command = initial.copy(), initial.copy()
     return proc

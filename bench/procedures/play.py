@@ -10,7 +10,8 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from bench.procedures.base import Attachment, CycleData, CyclePlan
-from bench.procedures.inputs import load_sampled_motion, motion_attachment, read_table_file
+from bench.envelope import check_table
+from bench.procedures.inputs import load_sampled_motion, motion_attachment, read_table_file, within_envelope
 from bench.procedures.spec import ProcedureSpec, path, setting
 from drivers.errors import BadValue
 
@@ -85,6 +86,7 @@ def build(settings: PlayOptions, run: RunSettings, rig: RigSession) -> Play:
         if run.param:
             raise BadValue("--param", run.param, "no motion parameters with --table (a saved table plays as it is)")
         table = read_table_file(settings.table, len(rig.profile.axes))
+        within_envelope(check_table(table, rig.profile, rig.iface.interval_s, f"--table {settings.table}"), run, rig)
         return Play(table, settings.cycles, motion_attachment(settings.table))
     motion, sampled = load_sampled_motion(run, rig)
     return Play(sampled.codes, settings.cycles, motion_attachment(getattr(motion, "source", None)))

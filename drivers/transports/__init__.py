@@ -15,11 +15,14 @@ Adding a transport is one module and one line here.
 
 from __future__ import annotations
 
+import functools
 import importlib
+from collections.abc import Callable
 from types import ModuleType
 
 import can
 
+from drivers.counters import LinkCounters
 from drivers.errors import BadValue
 from drivers.face import InterfaceBase
 from drivers.interface import CanInterface
@@ -71,4 +74,21 @@ def open_interface(url: str, profile: RigProfile, *, node: int = 1, timeout_s: f
     module, spec = _module(url)
     if hasattr(module, "open_interface"):
         return module.open_interface(spec, profile, node=node, timeout_s=timeout_s, url=url)
-    return CanInterface(module.open_bus(spec), profile, node=node, timeout_s=timeout_s, url=url)
+    iface = CanInterface(module.open_bus(spec), profile, node=node, timeout_s=timeout_s, url=url)
+    on_bad_frame(iface.bus, functools.partial(_count_bad_frame, iface.counters))
+    return iface
+
+
+def on_bad_frame(bus: can.BusABC, callback: Callable[[], None]) -> None:
+    """Have ``callback`` called for each datagram ``bus`` drops as no frame of the link.
+
+    Only a bus that decodes frames itself drops any (``udp_multicast``'s `GroupBus`, which
+    has an ``on_bad_frame`` attribute); on the others a bad frame reaches the receiver.
+    """
+    if hasattr(bus, "on_bad_frame"):
+        bus.on_bad_frame = callback
+
+
+def _count_bad_frame(counters: LinkCounters) -> None:
+    """A frame the transport itself dropped (undecodable) is a bad frame of the link too."""
+    counters.bad_frames += 1
