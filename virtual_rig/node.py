@@ -272,17 +272,24 @@ class RigNode:
         self.plant_error = f"{type(exc).__name__}: {exc}"
         self._trip_watchdog()
 
-    def _fires(self, name: str) -> bool:
+    def _fires(self, name: str, ongoing: bool = False) -> bool:
+        """Whether fault ``name`` starts an episode at this tick, counting each episode once.
+
+        ``ongoing``: the fault's last episode still lasts (a slipped MUX stays slipped until
+        the bench resynchronises); its trigger is still drawn, so the seeded sequence of
+        every later firing stays the same, but firing again changes nothing and is no new
+        episode to inject or detect.
+        """
         if not self._triggers:
             return False
         trigger = self._triggers.get(name)
-        if trigger is not None and trigger.fires(self.tick):
+        if trigger is not None and trigger.fires(self.tick) and not ongoing:
             self.injected[name] += 1
             return True
         return False
 
     def _convert(self) -> list[int]:
-        if self._fires("mux-slip"):
+        if self._fires("mux-slip", ongoing=self._slipped):
             self._slipped = True
         slots = self._slots
         if self._slipped:  # each slot reads the next slot's input
