@@ -52,6 +52,8 @@ DAC_CHANNELS = 4
 MUX_CHANNELS = 32
 MUX_GND, MUX_REF = 30, 31
 INTERVAL_MIN_S, INTERVAL_MAX_S = 100e-6, 1.0
+MAX_PROFILE_BYTES = 1 << 20
+"""Largest profile file read, bytes: the shipped ones are 2–4 kB; a bigger file is a wrong file."""
 
 
 @dataclass(frozen=True)
@@ -129,14 +131,38 @@ class RigProfile:
     """The TOML the profile was read from (None when built from a mapping): a run log keeps it."""
 
     @classmethod
-    def load(cls, path: str | Path) -> "RigProfile":
-        """Read and check a profile file."""
+    def load(cls, path: str | Path, option: str = "--rig") -> "RigProfile":
+        """Read and check a profile file.
+
+        Args:
+            path: the TOML file.
+            option: what named the file (every command takes a profile as ``--rig``), for
+                the message of a file that cannot be read.
+
+        Raises:
+            ProfileError: naming ``option`` and the file: it cannot be opened, is larger than
+                `MAX_PROFILE_BYTES`, is not UTF-8, is not TOML; or naming the key that is wrong.
+        """
         path = Path(path)
+        where = f"{option} {path}"
         try:
-            text = path.read_text()
+            with open(path, "rb") as f:
+                raw = f.read(MAX_PROFILE_BYTES + 1)
+        except OSError as exc:
+            raise ProfileError(where, type(exc).__name__, f"a readable TOML profile ({exc.strerror})") from None
+        if len(raw) > MAX_PROFILE_BYTES:
+            raise ProfileError(where, f"more than {MAX_PROFILE_BYTES} bytes",
+                               f"a TOML profile of at most {MAX_PROFILE_BYTES} bytes")
+        try:
+            text = raw.decode("utf-8")
             data = tomllib.loads(text)
-        except (OSError, tomllib.TOMLDecodeError) as exc:
-            raise ProfileError(str(path), type(exc).__name__, f"a readable TOML file ({exc})") from exc
+        except UnicodeDecodeError as exc:  # TOML is UTF-8 by definition
+            raise ProfileError(where, f"byte 0x{raw[exc.start]:02x} at offset {exc.start}",
+                               "a UTF-8 TOML profile") from None
+        except tomllib.TOMLDecodeError as exc:
+            raise ProfileError(where, "TOMLDecodeError", f"a readable TOML file ({exc})") from None
+        except RecursionError:  # tomllib descends one level per nested array or inline table
+            raise ProfileError(where, "arrays or tables nested too deeply", "a TOML profile") from None
         return replace(cls.from_mapping(data, source=path.name), text=text)
 
     @classmethod

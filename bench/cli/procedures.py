@@ -16,7 +16,7 @@ from bench.procedures.learn import VERNON_BOUNDS, Learn, LearnSettings
 from bench.procedures.play import Play
 from bench.procedures.selftune import Selftune, SelftuneSettings
 from bench.procedures.speedup import SCHEDULES, Speedup, SpeedupSettings
-from bench.procedures.tablefile import MEDIA_TYPE, format_table, parse_table
+from bench.procedures.tablefile import MEDIA_TYPE, format_table, read_table_file
 from bench.session import RigSession
 from drivers.errors import BadValue
 
@@ -41,7 +41,7 @@ def load_sampled_motion(args: argparse.Namespace, rig: RigSession):
     """The ``--motion`` (or the profile's default motion) sampled at the rig's interval, in codes."""
     from bench.motion import load_motion
 
-    name = args.motion or rig.profile.default_motion
+    name = rig.profile.default_motion if args.motion is None else args.motion  # '' is refused, not the default
     if name is None:
         raise BadValue("--motion", None, f"a motion name or file (rig {rig.profile.name!r} names no default)")
     motion = load_motion(name, args.params)
@@ -81,21 +81,11 @@ def _build_play(args: argparse.Namespace, rig: RigSession) -> Play:
     if args.table is not None:
         if args.params:
             raise BadValue("--param", args.param, "no motion parameters with --table (a saved table plays as it is)")
-        return _PlayWithMotion(str(args.table), read_table_file(args.table, len(rig.profile.axes)), args.cycles)
+        return _PlayWithMotion(str(args.table), read_table_file(args.table, "--table", rig.profile), args.cycles)
     motion, sampled = load_sampled_motion(args, rig)
     return _PlayWithMotion(getattr(motion, "source", None), sampled.codes, args.cycles)
 
 
-def read_table_file(path: Path, n_axes: int):
-    """A saved command table, checked to have one column per axis of the rig."""
-    try:
-        text = path.read_text()
-    except OSError as exc:
-        raise BadValue("--table", str(path), f"a readable table file ({exc.strerror})") from None
-    table = parse_table(text, f"--table {path}")
-    if table.shape[1] != n_axes:
-        raise BadValue(f"--table {path} columns", table.shape[1], f"{n_axes}, one per axis of the rig")
-    return table
 
 
 # --- learn and speedup ---------------------------------------------------------------------------
@@ -235,10 +225,7 @@ def _build_learn(args: argparse.Namespace, rig: RigSession) -> Learn:
                             "segments": ",".join(names), "interval_s": sampled.interval_s})
     if args.initial_table is not None:
         where = f"--initial-table {args.initial_table}"
-        try:
-            initial = parse_table(args.initial_table.read_text(), where)
-        except OSError as exc:
-            raise BadValue("--initial-table", str(args.initial_table), f"a readable table file ({exc.strerror})") from None
+        initial = read_table_file(args.initial_table, "--initial-table", rig.profile)
         if initial.shape != sampled.codes.shape:
             raise BadValue(f"{where} shape", initial.shape,
                            f"{sampled.codes.shape}: the motion's samples and axes (same motion, parameters, interval)")

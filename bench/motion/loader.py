@@ -82,16 +82,46 @@ def load_motion(name_or_path: str, params: Mapping[str, float | bool] | None = N
         BadValue: an unknown name, an unreadable file, an unknown parameter, or any invalid
             field, naming the file, segment, axis and field.
     """
+    expected = f"one of {shipped_motions()} or a path to a .toml motion"
+    if not isinstance(name_or_path, str) or not name_or_path.strip():
+        raise BadValue("--motion", name_or_path, expected)  # Path("") is the current directory
     path = Path(name_or_path)
     if path.suffix != ".toml" and not path.exists():
         path = MOTIONS_DIR / f"{name_or_path}.toml"
         if not path.is_file():
-            raise BadValue("--motion", name_or_path, f"one of {shipped_motions()} or a path to a .toml motion")
+            raise BadValue("--motion", name_or_path, expected)
+    return motion_from_mapping(read_toml(path, "--motion"), params, source=str(path), default_name=path.stem)
+
+
+MAX_TOML_BYTES = 1 << 20
+"""Largest motion file read, bytes: the shipped ones are 1–3 kB, and a motion's length is set
+by its durations, not by its text; a bigger file is a wrong file."""
+
+
+def read_toml(path: Path, option: str) -> dict[str, Any]:
+    """A motion file parsed, or a `BadValue` naming ``option`` and the file.
+
+    Refused: a file that cannot be opened (missing, a directory, no permission), one larger
+    than `MAX_TOML_BYTES`, one that is not UTF-8 text (TOML is UTF-8 by definition) and one
+    that is not TOML.
+    """
+    where = f"{option} {path}"
     try:
-        data = tomllib.loads(path.read_text())
-    except (OSError, tomllib.TOMLDecodeError) as exc:
-        raise BadValue(str(path), type(exc).__name__, f"a readable TOML motion file ({exc})") from exc
-    return motion_from_mapping(data, params, source=str(path), default_name=path.stem)
+        with open(path, "rb") as f:
+            raw = f.read(MAX_TOML_BYTES + 1)
+    except OSError as exc:
+        raise BadValue(where, type(exc).__name__, f"a readable TOML motion file ({exc.strerror})") from None
+    if len(raw) > MAX_TOML_BYTES:
+        raise BadValue(where, f"more than {MAX_TOML_BYTES} bytes", f"a TOML motion file of at most {MAX_TOML_BYTES} bytes")
+    try:
+        return tomllib.loads(raw.decode("utf-8"))
+    except UnicodeDecodeError as exc:
+        raise BadValue(where, f"byte 0x{raw[exc.start]:02x} at offset {exc.start}",
+                       "a UTF-8 TOML motion file") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise BadValue(where, "TOMLDecodeError", f"a readable TOML motion file ({exc})") from None
+    except RecursionError:  # tomllib descends one level per nested array or inline table
+        raise BadValue(where, "arrays or tables nested too deeply", "a TOML motion file") from None
 
 
 def parse_params(items: Iterable[str]) -> dict[str, float | bool]:

@@ -15,6 +15,7 @@ go through the robot kinematics first.
 from __future__ import annotations
 
 import math
+import os
 from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 from typing import Any
@@ -35,6 +36,60 @@ UNIT_SCALE = {"m": ("length", 1.0), "mm": ("length", 1e-3), "um": ("length", 1e-
 # motion: small against any segment, large enough that the second difference keeps ~8 digits.
 _WORLD_DIFF_S = 1e-4
 _GRID_EPS = 1e-9
+
+BYTES_PER_TABLE_VALUE = 256
+"""Memory a run needs per sample and axis of its command table, bytes. Sampling peaks at
+52 B (vernon-6.14 with rise=2000 s on the robot, 400 251 samples × 3 axes, tracemalloc) and
+keeps 35 (position, velocity, acceleration, codes); a run then holds per sample and axis the
+command, the response, two reference cycles, a learnt correction and the best command (8 B
+each), and a speed-up re-times copies of them: about 110 B in all. 256 B is over twice that,
+an allowance for the copies numpy makes on the way, so a table within the bound is one the
+run can hold."""
+
+MEMORY_SHARE = 0.5
+"""Share of the machine's physical memory one run's tables may take: the rest is for the
+interpreter, the log writer and whatever else the machine runs."""
+
+
+def physical_memory_bytes() -> int:
+    """This machine's physical memory, bytes (``os.sysconf``; 4 GiB where it cannot say)."""
+    try:
+        return int(os.sysconf("SC_PHYS_PAGES")) * int(os.sysconf("SC_PAGE_SIZE"))
+    except (OSError, ValueError, AttributeError):
+        return 4 << 30
+
+
+def max_table_samples(n_axes: int) -> int:
+    """Most samples a command table of ``n_axes`` axes may have on this machine.
+
+    `MEMORY_SHARE` of the physical memory over `BYTES_PER_TABLE_VALUE` per sample and axis
+    (about 23 million samples of 3 axes on a 24 GiB machine: 64 h at 10 ms).
+    """
+    return int(physical_memory_bytes() * MEMORY_SHARE) // (BYTES_PER_TABLE_VALUE * max(1, n_axes))
+
+
+def check_table_samples(samples: float, n_axes: int, what: str, interval_s: float | None = None) -> None:
+    """Refuse a table of ``samples`` rows that this machine's memory could not hold.
+
+    Args:
+        samples: the table's length, samples (may be a float: inf and nan are refused too).
+        n_axes: its columns.
+        what: the name of what sets the length, for the message (``"motion vernon-6.14 duration"``).
+        interval_s: the sample interval, s, when the length comes from a duration: the bound
+            is then given in seconds as well.
+
+    Raises:
+        BadValue: naming ``what``, the length asked for and the bound with its reason.
+    """
+    limit = max_table_samples(n_axes)
+    if samples <= limit:
+        return
+    memory = f"{MEMORY_SHARE:.0%} of this machine's {physical_memory_bytes() / 2**30:.1f} GiB at " \
+             f"{BYTES_PER_TABLE_VALUE} B per sample and axis"
+    if interval_s is None:
+        raise BadValue(what, f"{samples:g} samples", f"at most {limit} samples ({memory})")
+    raise BadValue(what, f"{samples * interval_s:g} s = {samples:g} samples at {interval_s:g} s",
+                   f"at most {limit * interval_s:g} s ({limit} samples: {memory})")
 
 
 @dataclass(frozen=True)
@@ -221,7 +276,11 @@ class Motion:
         if isinstance(interval_s, bool) or not isinstance(interval_s, (int, float)) or not 0 < interval_s < math.inf:
             raise BadValue("sample interval", interval_s, "a number of seconds > 0")
         to_code, per_unit = self._code_map(profile)
-        n = math.floor(self.duration_s / interval_s + _GRID_EPS) + 1
+        samples = self.duration_s / interval_s + _GRID_EPS
+        # Before anything is allocated: a duration of 1e9 s would ask for hundreds of GiB.
+        check_table_samples(samples if math.isfinite(samples) else math.inf, len(self.axes),
+                            f"motion {self.name} duration", interval_s)
+        n = math.floor(samples) + 1
         t = np.arange(n) * interval_s
         starts = self.start_times_s
         first = [math.ceil(s / interval_s - _GRID_EPS) for s in starts] + [n]

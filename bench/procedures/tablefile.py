@@ -2,19 +2,28 @@
 
 One row per sample, one integer column per axis, comment lines (``#``) before the rows
 naming the axes and what produced the table. Plain text so it diffs, opens in a spreadsheet,
-and rides in the run log as an attachment unchanged. Formatting and parsing are pure; the
-command line reads and writes the file.
+and rides in the run log as an attachment unchanged. Formatting and parsing are pure;
+`read_table_file` reads and checks a file the user names (``--table``, ``--initial-table``)
+so that whatever is wrong with it is said before a run starts.
 """
 
 from __future__ import annotations
 
 import io
+import warnings
 from collections.abc import Mapping, Sequence
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from bench.motion.motion import check_table_samples, max_table_samples
 from drivers.errors import BadValue
+from drivers.profile import RigProfile
+
+_CODE_BOUND = 2**31
+"""Magnitude no code reaches (they are 12-bit): beyond it a value is not a code at all, and
+int64 could not even hold it exactly; the rig's own limits are checked in `read_table_file`."""
 
 MEDIA_TYPE = "text/csv"
 """MIME type of the file, for the run-log attachment."""
@@ -45,11 +54,68 @@ def parse_table(text: str, where: str = "table") -> np.ndarray:
         BadValue: naming ``where``, for text with no rows, ragged rows or non-integer values.
     """
     try:
-        table = np.loadtxt(io.StringIO(text), delimiter=",", comments="#", ndmin=2)
+        with warnings.catch_warnings():  # a file of comments only: said below as "no rows"
+            warnings.simplefilter("ignore", UserWarning)
+            table = np.loadtxt(io.StringIO(text), delimiter=",", comments="#", ndmin=2)
     except ValueError as exc:
         raise BadValue(where, str(exc).splitlines()[0], "rows of integer codes separated by commas") from None
     if table.size == 0:
         raise BadValue(where, "no rows", "rows of integer codes separated by commas")
+    # inf == rint(inf) would pass as an integer and cast to -2**63; so would 1e20.
+    beyond = ~(np.abs(table) < _CODE_BOUND)
+    if beyond.any():
+        row, col = (int(v) for v in np.argwhere(beyond)[0])
+        raise BadValue(f"{where} row {row + 1} column {col + 1}", float(table[row, col]),
+                       f"an integer code (of magnitude below {_CODE_BOUND})")
     if not np.all(table == np.rint(table)):
         raise BadValue(where, "non-integer codes", "integer codes")
     return table.astype(np.int64)
+
+
+_BYTES_PER_ROW_AXIS = 16
+"""Text a table row may take per axis, bytes, for the file-size bound: a code is at most five
+characters and a comma ("-4095,"); the rest is room for spaces and comment lines."""
+
+
+def read_table_file(path: Path, option: str, profile: RigProfile) -> np.ndarray:
+    """A saved command table read and checked for ``profile``'s rig, before any run starts.
+
+    Refused, each with a `BadValue` naming ``option`` and the file: a file that cannot be
+    opened (missing, a directory, no permission); one larger than the longest table this
+    machine's memory holds (`bench.motion.motion.max_table_samples`) could be written; text
+    that is not UTF-8 or not rows of integer codes (`parse_table`: inf and nan included); a
+    column count other than the rig's axes; a code outside its DAC's limits
+    (``min_code``..``max_code``), which the runner would otherwise refuse only as the run
+    starts.
+
+    Args:
+        path: the file.
+        option: the option that named it (``"--table"``), for the messages.
+        profile: the rig profile: its axes and each axis's DAC limits.
+    """
+    where = f"{option} {path}"
+    n_axes = len(profile.axes)
+    max_bytes = max_table_samples(n_axes) * _BYTES_PER_ROW_AXIS * n_axes
+    try:
+        with open(path, "rb") as f:
+            raw = f.read(max_bytes + 1)
+    except OSError as exc:
+        raise BadValue(option, str(path), f"a readable table file ({exc.strerror})") from None
+    if len(raw) > max_bytes:
+        raise BadValue(where, f"more than {max_bytes} bytes",
+                       f"a table of at most {max_table_samples(n_axes)} rows (this machine's memory)")
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise BadValue(where, f"byte 0x{raw[exc.start]:02x} at offset {exc.start}", "a UTF-8 CSV table") from None
+    table = parse_table(text, where)
+    if table.shape[1] != n_axes:
+        raise BadValue(f"{where} columns", table.shape[1], f"{n_axes}, one per axis of the rig")
+    check_table_samples(len(table), n_axes, f"{where} rows")
+    for j, (dac, _) in enumerate(profile.axes):
+        outside = np.flatnonzero((table[:, j] < dac.min_code) | (table[:, j] > dac.max_code))
+        if outside.size:
+            row = int(outside[0])
+            raise BadValue(f"{where} row {row + 1} column {j + 1} (dac {dac.name})", int(table[row, j]),
+                           f"{dac.min_code}..{dac.max_code}, the channel's limits")
+    return table
