@@ -76,15 +76,19 @@ def soak(cycles: int, rig: str = "demo", motion: str | None = None, out: str | P
     if isinstance(cycles, bool) or not isinstance(cycles, int) or cycles < 10:
         raise BadValue("soak cycles", cycles, "a whole number ≥ 10")
     path = Path(out) if out is not None else default_log_path("soak", rig)
-    stamps: list[float] = []
-    ticks: list[int] = []
+    # Filled in place (np.full touches every page now): lists growing by a float a cycle
+    # were the soak's own 32 B per cycle of RSS growth.
+    stamps = np.full(2 * cycles, np.nan)
+    ticks = np.full(2 * cycles, 0, dtype=np.int64)
+    done = 0
     rss_trace: list[int] = []
     tenth = max(1, cycles // 10)
 
     def on_cycle(state: Any, summary: dict[str, Any]) -> None:
-        stamps.append(time.perf_counter())
-        ticks.append(summary["ticks"])
-        if len(stamps) == 1 or len(stamps) % tenth == 0:
+        nonlocal done
+        stamps[done], ticks[done] = time.perf_counter(), summary["ticks"]
+        done += 1
+        if done == 1 or done % tenth == 0:
             rss_trace.append(rss_kib())
 
     with open_rig(rig, seed=seed, mode="lockstep") as session:
@@ -115,7 +119,7 @@ def soak(cycles: int, rig: str = "demo", motion: str | None = None, out: str | P
     with RunReader(path) as reader:
         counts = reader.counts()
     # Per-tick time of cycle i: the time since the previous cycle ended over its ticks.
-    per_tick_us = np.diff(np.array([t0, *stamps])) / np.maximum(np.array(ticks), 1) * 1e6
+    per_tick_us = np.diff(np.r_[t0, stamps[:done]]) / np.maximum(ticks[:done], 1) * 1e6
     first, last = per_tick_us[:tenth], per_tick_us[-tenth:]
     return {
         "verdict": result["verdict"], "cycles": result["cycles"], "ticks": result["ticks"],

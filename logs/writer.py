@@ -37,6 +37,7 @@ except ImportError:
     orjson = None
 
 from drivers.errors import BenchError
+from logs.chunk_indexes import spill_chunk_indexes
 from logs.schema import (
     TOPIC_BUS_STATS,
     TOPIC_CYCLE,
@@ -156,6 +157,8 @@ class RunLog:
             self._mcap = Writer(
                 self._file, chunk_size=_CHUNK_BYTES, compression=CompressionType.ZSTD, enable_data_crcs=True
             )
+            # One chunk a cycle: the writer's in-memory list of chunk indexes grew without end.
+            self._chunk_indexes = spill_chunk_indexes(self._mcap)
             self._mcap.start(profile="", library=LIBRARY)
             self._channels: dict[str, int] = {}
             for topic in TOPICS:
@@ -252,6 +255,8 @@ class RunLog:
                 self._file.close()
             except OSError as exc:
                 self._remember(exc)
+            if self._chunk_indexes is not None:
+                self._chunk_indexes.close()
         if self._error is not None:
             self._raise()
 
