@@ -1,4 +1,6 @@
-"""Damaged files given to the command line (issue 24, SPEC §12): ``--table``, ``--initial-table``, ``--motion``, ``--rig``.
+"""Damaged files given to the command line (issue 24, SPEC §12): table, motion and profile files.
+
+The options: ``--table``, ``--initial-table``, ``--motion``, ``--rig``.
 
 Each file option gets, through the real CLI in this process (`bench.cli.main`), files a
 hostile or unlucky user may hand it: random bytes, a good file truncated anywhere, a good
@@ -65,7 +67,7 @@ def _accepted(option: str, path: Path) -> bool:
             load_motion(str(path)).sample(profile.sample_interval_s, profile)
         else:
             read_table_file(path, option, resolve_profile("demo"))
-    except (BadValue, IsADirectoryError):
+    except BadValue:
         return False
     return True
 

@@ -112,7 +112,8 @@ def read_toml(path: Path, option: str) -> dict[str, Any]:
     except OSError as exc:
         raise BadValue(where, type(exc).__name__, f"a readable TOML motion file ({exc.strerror})") from None
     if len(raw) > MAX_TOML_BYTES:
-        raise BadValue(where, f"more than {MAX_TOML_BYTES} bytes", f"a TOML motion file of at most {MAX_TOML_BYTES} bytes")
+        raise BadValue(where, f"more than {MAX_TOML_BYTES} bytes",
+                       f"a TOML motion file of at most {MAX_TOML_BYTES} bytes")
     try:
         return tomllib.loads(raw.decode("utf-8"))
     except UnicodeDecodeError as exc:
