@@ -18,7 +18,7 @@ from bench.session import open_rig
 from bench.validation import ValidationOptions
 from logs.reader import RunReader
 from logs.schema import TOPIC_EVENT
-from virtual_rig.profiles import load_profile
+from drivers.profiles import load_profile
 
 
 def _play(capsys, *args):

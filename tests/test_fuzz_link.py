@@ -37,7 +37,7 @@ from bench.session import rig_process
 from drivers.frames import NodeIds
 from drivers.transports.udp_multicast import GroupBus, multicast_interface
 from logs.reader import RunReader
-from virtual_rig.profiles import load_profile
+from drivers.profiles import load_profile
 
 pytestmark = pytest.mark.crossprocess
 

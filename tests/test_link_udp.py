@@ -16,7 +16,7 @@ from bench.session import rig_process
 from drivers.transports import udp_multicast
 from drivers.transports.udp_multicast import GroupBus, default_group, multicast_interface
 from logs.reader import RunReader
-from virtual_rig.profiles import load_profile
+from drivers.profiles import load_profile
 
 pytestmark = pytest.mark.crossprocess
 

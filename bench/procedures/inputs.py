@@ -10,13 +10,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-import numpy as np
 
 from bench.envelope import check_motion, enforce
 from bench.motion import Motion, SampledMotion, load_motion, parse_params
 from bench.procedures.base import Attachment
 from bench.procedures.spec import path, setting, text_value
-from bench.procedures.tablefile import parse_table
 from drivers.errors import BadValue
 from drivers.profile import AdcChannel, DacChannel
 
@@ -27,7 +25,7 @@ if TYPE_CHECKING:
 
 def load_sampled_motion(run: RunSettings, rig: RigSession, default: str | None = None) -> tuple[Motion, SampledMotion]:
     """The ``--motion`` (else the profile's default motion, else ``default``) sampled at the rig's interval."""
-    name = run.motion or rig.profile.default_motion or default
+    name = (rig.profile.default_motion or default) if run.motion is None else run.motion  # '' is refused
     if name is None:
         raise BadValue("--motion", None, f"a motion name or file (rig {rig.profile.name!r} names no default)")
     motion = load_motion(name, parse_params(run.param))
@@ -52,18 +50,6 @@ def motion_attachment(source: str | Path | None) -> list[Attachment]:
         return []
     media = "text/csv" if path.suffix == ".csv" else "application/toml"
     return [Attachment(path.name, path.read_bytes(), media)]
-
-
-def read_table_file(path: Path, n_axes: int, what: str = "--table") -> np.ndarray:
-    """A saved command table, checked to have one column per axis of the rig."""
-    try:
-        text = path.read_text()
-    except OSError as exc:
-        raise BadValue(what, str(path), f"a readable table file ({exc.strerror})") from None
-    table = parse_table(text, f"{what} {path}")
-    if table.shape[1] != n_axes:
-        raise BadValue(f"{what} {path} columns", table.shape[1], f"{n_axes}, one per axis of the rig")
-    return table
 
 
 def per_axis(values: list[float], n_axes: int, what: str) -> list[float]:

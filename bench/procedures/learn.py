@@ -31,7 +31,7 @@ from bench.procedures.learning import (
 from bench.envelope import check_table
 from bench.procedures.inputs import load_sampled_motion, motion_attachment, motion_facts, within_envelope
 from bench.procedures.spec import ProcedureSpec, numbers, path, setting, text_value
-from bench.procedures.tablefile import TableOutput, parse_table
+from bench.procedures.tablefile import TableOutput, read_table_file
 from bench.procedures.window import DEFAULT_DECAY, DEFAULT_POINTS, window_table
 from drivers.errors import BadValue, BenchError
 
@@ -353,11 +353,7 @@ def build(options: LearnOptions, run: RunSettings, rig: RigSession) -> Learn:
                  table_output=TableOutput(tuple(sampled.axes), facts))
     if options.initial_table is not None:
         where = f"--initial-table {options.initial_table}"
-        try:
-            initial = parse_table(options.initial_table.read_text(), where)
-        except OSError as exc:
-            raise BadValue("--initial-table", str(options.initial_table),
-                           f"a readable table file ({exc.strerror})") from None
+        initial = read_table_file(options.initial_table, "--initial-table", rig.profile)
         if initial.shape != sampled.codes.shape:
             raise BadValue(f"{where} shape", initial.shape,
                            f"{sampled.codes.shape}: the motion's samples and axes (same motion, parameters, interval)")

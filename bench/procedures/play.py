@@ -9,10 +9,11 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from bench.procedures.base import Attachment, CycleData, CyclePlan
 from bench.envelope import check_table
-from bench.procedures.inputs import load_sampled_motion, motion_attachment, read_table_file, within_envelope
+from bench.procedures.base import Attachment, CycleData, CyclePlan
+from bench.procedures.inputs import load_sampled_motion, motion_attachment, within_envelope
 from bench.procedures.spec import ProcedureSpec, path, setting
+from bench.procedures.tablefile import read_table_file
 from drivers.errors import BadValue
 
 if TYPE_CHECKING:
@@ -85,7 +86,7 @@ def build(settings: PlayOptions, run: RunSettings, rig: RigSession) -> Play:
     if settings.table is not None:
         if run.param:
             raise BadValue("--param", run.param, "no motion parameters with --table (a saved table plays as it is)")
-        table = read_table_file(settings.table, len(rig.profile.axes))
+        table = read_table_file(settings.table, "--table", rig.profile)
         within_envelope(check_table(table, rig.profile, rig.iface.interval_s, f"--table {settings.table}"), run, rig)
         return Play(table, settings.cycles, motion_attachment(settings.table))
     motion, sampled = load_sampled_motion(run, rig)
