@@ -50,7 +50,7 @@ def test_every_node_gets_every_template_message_at_its_own_ids(node):
     assert database.get_message_by_name("DacUpdate").frame_id == ids.dac
     assert [database.get_message_by_name(f"AdcScan{b}").frame_id for b in range(8)] == [
         ids.adc_base | b for b in range(8)]
-    command = {"Opcode": 8, "WatchdogTicks": 77}
+    command = {"Opcode": 8, "WatchdogTicks": 77, "Session": 0x5eed}
     frame_id, data = frames.encode("Command", command, node)  # the bench's own coder agrees with the file
     assert database.decode_message(frame_id, data, decode_choices=False) == command
 
