@@ -36,6 +36,11 @@ from drivers.scan import Scan
 from logs.schema import PROFILE_SUFFIX
 
 
+_PAUSE_POLL_S = 0.2
+"""How often a paused run reads the link, s: well inside the node's ownership lease (3 s) and
+the bench's node-loss timeout, so a pause of any length neither frees the node nor loses it."""
+
+
 @dataclass
 class RunOptions:
     """How the runner drives a procedure.
@@ -182,7 +187,8 @@ class Runner:
                 if state.cycle >= self.options.max_cycles:
                     state.verdict = "cycle-limit"
                     break
-                self._resume.wait()
+                while not self._resume.wait(_PAUSE_POLL_S):
+                    self.session.iface.poll()  # a paused run keeps its claim on the node and reads its heartbeats
                 if self._estop.is_set() or self._stop.is_set():
                     break
                 self._one_cycle(state.cycle)
