@@ -138,6 +138,8 @@ def run_metadata(spec: ProcedureSpec, options: Any, run: RunSettings, session: R
     """The log's ``run`` record: procedure, rig, transport, every setting, seed, versions."""
     values = {**dataclasses.asdict(run), **dataclasses.asdict(options)}
     parameters = {k: (str(v) if isinstance(v, Path) else v) for k, v in values.items()}
+    if run.allow_beyond_limits:
+        parameters["beyond_limits"] = list(session.beyond_limits)  # what the run was let past
     return {"procedure": spec.name, "rig": session.profile.name, "transport": run.transport,
             "parameters": parameters, "seed": run.seed, "versions": versions(), "mode": run.mode,
             "interval_s": session.iface.interval_s, **extra}
