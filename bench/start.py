@@ -228,7 +228,7 @@ def start_run(spec: ProcedureSpec, options: Any, run: RunSettings, session: RigS
             was logged.
     """
     if isinstance(options, Mapping):
-        options = spec.make_settings(options, rig=session.profile.name)
+        options = spec.make_settings(options, rig=session.profile)
     _, placed = split_faults(run.fault)
     procedure = spec.build(options, run, session)
     saves = getattr(options, spec.saves) if spec.saves else None

@@ -124,6 +124,9 @@ class RigProfile:
     description: str = ""
     default_motion: str | None = None
     plant_params: Mapping[str, Any] = field(default_factory=dict)
+    procedure_defaults: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
+    """``[defaults.<procedure>]`` tables: procedure name → setting name → value, in the channels'
+    units. Plain data here; the procedures' catalogue checks the names and values."""
     source: str = "<profile>"
     text: str | None = field(default=None, repr=False, compare=False)
     """The TOML the profile was read from (None when built from a mapping): a run log keeps it."""
@@ -143,7 +146,7 @@ class RigProfile:
     def from_mapping(cls, data: Mapping[str, Any], source: str = "<profile>") -> "RigProfile":
         """Build a profile from parsed TOML, raising ProfileError naming the bad key."""
         r = _Reader(source)
-        r.only(data, "", {"rig", "adc", "dac", "plant"})
+        r.only(data, "", {"rig", "adc", "dac", "plant", "defaults"})
         rig = r.table(data, "rig")
         r.only(rig, "rig", {"name", "plant", "sample_interval_s", "description", "default_motion"})
         interval = r.number(rig, "rig", "sample_interval_s", INTERVAL_MIN_S, INTERVAL_MAX_S)
@@ -160,6 +163,7 @@ class RigProfile:
         plant = data.get("plant", {})
         if not isinstance(plant, Mapping):
             raise ProfileError(f"{source}: plant", plant, "a [plant] table")
+        procedure_defaults = r.defaults(data.get("defaults", {}))
         dacs = tuple(r.dac(i, row) for i, row in enumerate(dac_rows))
         adcs = tuple(r.adc(i, row) for i, row in enumerate(adc_rows))
         _unique(source, "adc.channel", [a.name for a in adcs] + [d.name for d in dacs])
@@ -180,6 +184,7 @@ class RigProfile:
             dacs=dacs,
             adcs=adcs,
             plant_params=dict(plant),
+            procedure_defaults=procedure_defaults,
             source=source,
         )
 
@@ -262,6 +267,15 @@ class _Reader:
             kind = "an integer" if integer else "a number"
             raise ProfileError(self.where(path, key), value, f"{kind} in {lo:g}..{hi:g}")
         return value
+
+    def defaults(self, tables: Any) -> dict[str, dict[str, Any]]:
+        """The ``[defaults]`` table: a table of tables (one per procedure) of values."""
+        if not isinstance(tables, Mapping):
+            raise ProfileError(f"{self.source}: defaults", tables, "a table of [defaults.<procedure>] tables")
+        for procedure, values in tables.items():
+            if not isinstance(values, Mapping):
+                raise ProfileError(self.where("defaults", procedure), values, "a [defaults.<procedure>] table")
+        return {procedure: dict(values) for procedure, values in tables.items()}
 
     def cal(self, table: Mapping[str, Any], path: str) -> Calibration:
         pts = table.get("cal")

@@ -114,7 +114,7 @@ class BenchConsole(App):
                 with TabbedContent(id="procedures"):
                     for spec in self.procedures[:1]:
                         with TabPane(spec.name, id=f"tab-{spec.name}"):
-                            yield ProcedureForm(spec, self.link.profile.name, id=f"form-{spec.name}")
+                            yield ProcedureForm(spec, self.link.profile, id=f"form-{spec.name}")
                     for spec in self.procedures[1:]:
                         yield TabPane(spec.name, id=f"tab-{spec.name}")  # its form comes when first shown
                 yield RunControls(id="controls")
@@ -216,7 +216,7 @@ class BenchConsole(App):
             name = (pane.id or "").removeprefix("tab-")
             spec = next((s for s in self.procedures if s.name == name), None)
             if spec is not None:
-                pane.mount(ProcedureForm(spec, self.link.profile.name, id=f"form-{spec.name}"))
+                pane.mount(ProcedureForm(spec, self.link.profile, id=f"form-{spec.name}"))
         self._update_controls()
 
     def on_worker_state_changed(self, message: Worker.StateChanged) -> None:

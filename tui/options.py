@@ -17,6 +17,7 @@ from textual.validation import ValidationResult, Validator
 from bench.procedures.spec import ProcedureSpec, SettingError, SettingField, fields_of, format_value
 from bench.start import RunSettings
 from drivers.errors import BadValue
+from drivers.profile import RigProfile
 
 RUN_SCOPE = "run"
 """The common settings a form shows; the connection ones are fixed when the console connects
@@ -98,14 +99,17 @@ def _kind(field: SettingField) -> str:
     return "choice" if field.setting.choices is not None and not field.takes_list else "text"
 
 
-def option_fields(spec: ProcedureSpec, rig: str | None = None) -> list[OptionField]:
+def option_fields(spec: ProcedureSpec, rig: RigProfile | str | None = None) -> list[OptionField]:
     """The fields of a procedure's form: its own settings first, then the per-run common ones.
 
     Args:
         spec: the procedure.
-        rig: the connected rig profile's name, for per-rig defaults.
+        rig: the connected rig's profile, for its per-rig defaults (`ProcedureSpec.default_of`).
+
+    Raises:
+        BadValue: the profile's defaults table for this procedure is bad.
     """
-    own = [OptionField(f, _kind(f), True, f.default_for(rig)) for f in spec.fields()]
+    own = [OptionField(f, _kind(f), True, spec.default_of(f, rig)) for f in spec.fields()]
     common = [OptionField(f, _kind(f), False, spec.run_defaults.get(f.name, f.default))
               for f in fields_of(RunSettings) if f.setting.scope == RUN_SCOPE]
     return own + common

@@ -10,6 +10,7 @@ from textual.message import Message
 from textual.widgets import Checkbox, Input, Label, Select, Static
 
 from bench.procedures.spec import ProcedureSpec
+from drivers.profile import RigProfile
 from tui.options import OptionField, OptionValidator, option_fields
 
 
@@ -18,7 +19,7 @@ class ProcedureForm(VerticalScroll):
 
     Args:
         spec: the procedure whose settings the form edits.
-        rig: the connected rig profile's name (its per-rig defaults fill the form).
+        rig: the connected rig's profile (its ``[defaults.<procedure>]`` table fills the form).
     """
 
     DEFAULT_CSS = """
@@ -49,7 +50,7 @@ class ProcedureForm(VerticalScroll):
             """The form (for ``on(…, selector)``)."""
             return self.form
 
-    def __init__(self, spec: ProcedureSpec, rig: str | None = None, *, id: str | None = None) -> None:
+    def __init__(self, spec: ProcedureSpec, rig: RigProfile | None = None, *, id: str | None = None) -> None:
         super().__init__(id=id)
         self.spec = spec
         """The procedure."""

@@ -50,10 +50,12 @@ def add_settings(parser: argparse.ArgumentParser, fields: Iterable[SettingField]
         kwargs: dict[str, Any] = {"dest": field.name, "help": field.describe().replace("%", "%%")}
         if field.is_flag:
             kwargs["action"] = argparse.BooleanOptionalAction if field.default else "store_true"
-            kwargs["default"] = field.default
+            kwargs["default"] = RIG_DEFAULT if s.scope == "procedure" else field.default
         else:
             kwargs["type"] = _argument_type(field)
-            kwargs["default"] = RIG_DEFAULT if s.rig_defaults else (
+            # A procedure's own setting may have a default in the rig profile, known only
+            # once the rig is: left absent unless given (`ProcedureSpec.make_settings`).
+            kwargs["default"] = RIG_DEFAULT if s.rig_defaults or s.scope == "procedure" else (
                 list(field.default) if isinstance(field.default, list) else field.default)
             if s.repeat:
                 kwargs["action"] = "append"

@@ -17,9 +17,12 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from drivers.errors import BadValue
+
 if TYPE_CHECKING:
     from bench.procedures.base import Procedure
     from bench.session import RigSession
+    from drivers.profile import RigProfile
 
 _METADATA_KEY = "bench.setting"
 SCOPES = ("procedure", "connection", "motion", "run")
@@ -300,7 +303,61 @@ class ProcedureSpec:
         """Its own settings, in declaration order."""
         return fields_of(self.settings)
 
-    def make_settings(self, values: Mapping[str, Any], rig: str | None = None) -> Any:
-        """Its Settings from the values given (the rest at the defaults on ``rig``)."""
-        return make_settings(self.settings, values, rig)
+    def defaults_on(self, profile: RigProfile | None) -> dict[str, Any]:
+        """Its defaults on a rig: the profile's ``[defaults.NAME]`` table, checked against its settings.
+
+        The table is in the channels' units and its keys are setting names (``amplitude``,
+        ``learn_cycles``); a key this procedure does not have, or a value its setting would
+        refuse from the command line, is an error naming the profile, table and key.
+
+        Raises:
+            BadValue: a bad key or value in the table.
+        """
+        table = profile.procedure_defaults.get(self.name, {}) if profile is not None else {}
+        fields = {f.name: f for f in self.fields()}
+        checked = {}
+        for key, value in table.items():
+            where = f"{profile.source}: defaults.{self.name}.{key}"
+            if key not in fields:
+                raise BadValue(where, key, f"a setting of {self.name}: {', '.join(fields)}")
+            checked[key] = _profile_value(fields[key], value, where)
+        return checked
+
+    def make_settings(self, values: Mapping[str, Any], rig: RigProfile | str | None = None) -> Any:
+        """Its Settings from the values given, the rest at the defaults on ``rig``.
+
+        Args:
+            values: the values the operator gave.
+            rig: the rig's profile (its ``[defaults.NAME]`` table applies, `defaults_on`), or
+                only its name (`Setting.rig_defaults` only), or None (the declared defaults).
+        """
+        if rig is None or isinstance(rig, str):
+            return make_settings(self.settings, values, rig)
+        return make_settings(self.settings, values, rig.name, defaults=self.defaults_on(rig))
+
+    def default_of(self, field: SettingField, rig: RigProfile | str | None) -> Any:
+        """One setting's default on a rig (a form's initial value): the profile's table's, else the declared.
+
+        Args:
+            field: one of its settings.
+            rig: as `make_settings` takes it.
+        """
+        if rig is None or isinstance(rig, str):
+            return field.default_for(rig)
+        on_rig = self.defaults_on(rig)
+        return on_rig[field.name] if field.name in on_rig else field.default_for(rig.name)
+
+
+def _profile_value(field: SettingField, value: Any, where: str) -> Any:
+    """A TOML value of a profile's defaults table, checked as the setting checks typed text."""
+    if field.is_flag:
+        if not isinstance(value, bool):
+            raise BadValue(where, value, "true or false")
+        return value
+    items = value if field.takes_list and isinstance(value, list) else [value]
+    try:
+        parsed = [field.parse(format_value(item, exact=True)) for item in items]
+    except SettingError as exc:
+        raise BadValue(where, value, str(exc).removeprefix("expected ")) from None
+    return parsed if field.takes_list else parsed[0]
 
