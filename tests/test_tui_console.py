@@ -238,7 +238,7 @@ def test_motion_panel_segments_feasibility_and_every_action_in_palette_and_foote
                 "Procedure: play"} <= titles
         keys = {binding.key: binding.action for binding in app.BINDINGS}
         assert keys == {"f5": "start_run", "f6": "toggle_pause", "f7": "stop_run", "f8": "emergency_stop",
-                        "ctrl+q": "quit"}
+                        "ctrl+q": "quit", "f2": "next_tab", "shift+f2": "previous_tab", "f3": "toggle_panels"}
 
     drive(script)
 

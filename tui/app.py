@@ -49,6 +49,10 @@ PLOT_PERIOD_S = 0.5
 GIL_SWITCH_S = 0.0005
 """The interpreter's thread switch interval while the console runs, s (see `BenchConsole.on_mount`)."""
 _NOT_CONNECTED = ("connecting", "closed")
+NARROW_BELOW = 130
+"""Columns below which the side panels fold away, so tabs, controls and the live view keep the width."""
+SHORT_BELOW = 40
+"""Rows below which the event log and the secondary plots fold away."""
 
 
 class BenchConsole(App):
@@ -71,12 +75,29 @@ class BenchConsole(App):
     #procedures { height: 12; }
     #views { height: 1fr; }
     #history { width: 1fr; }
+    Screen.-narrow #side { display: none; }
+    Screen.-narrow.-side-open #side { display: block; width: 40; }
+    Screen.-narrow.-side-open #history { display: none; }
+    Screen.-wide.-side-open #side { display: none; }
+    Screen.-narrow #history { width: 34; }
+    Screen.-narrow RunControls Button { width: auto; min-width: 10; }
+    Screen.-short #procedures { height: 8; }
+    Screen.-short #events { display: none; }
+    Screen.-short LiveView .error { display: none; }
+    Screen.-short ConvergenceView { display: none; }
     """
+    HORIZONTAL_BREAKPOINTS = [(0, "-narrow"), (NARROW_BELOW, "-wide")]
+    """Below `NARROW_BELOW` columns the rig and motion panels fold away (F3 toggles them either way)."""
+    VERTICAL_BREAKPOINTS = [(0, "-short"), (SHORT_BELOW, "-tall")]
+    """Below `SHORT_BELOW` rows the event log, error plots and convergence plot fold away."""
     BINDINGS = [
+        Binding("f2", "next_tab", "Next tab", priority=True),
+        Binding("shift+f2", "previous_tab", "Previous tab", show=False, priority=True),
         Binding("f5", "start_run", "Start", priority=True),
-        Binding("f6", "toggle_pause", "Pause/Resume", priority=True),
+        Binding("f6", "toggle_pause", "Pause", priority=True),
         Binding("f7", "stop_run", "Stop", priority=True),
         Binding("f8", "emergency_stop", "E-STOP", priority=True),
+        Binding("f3", "toggle_panels", "Panels", priority=True),
         Binding("ctrl+q", "quit", "Quit", priority=True),
     ]
 
@@ -284,6 +305,21 @@ class BenchConsole(App):
     def action_load_motion(self) -> None:
         """Load the motion named in the motion panel."""
         self.query_one(MotionPanel).action_load_motion()
+
+    def action_next_tab(self, step: int = 1) -> None:
+        """Bring the next procedure's tab to the front (``step`` -1: the previous one)."""
+        tabs = self.query_one("#procedures", TabbedContent)
+        names = [f"tab-{spec.name}" for spec in self.procedures]
+        here = names.index(tabs.active) if tabs.active in names else 0
+        tabs.active = names[(here + step) % len(names)]
+
+    def action_previous_tab(self) -> None:
+        """Bring the previous procedure's tab to the front."""
+        self.action_next_tab(-1)
+
+    def action_toggle_panels(self) -> None:
+        """Show or fold the rig and motion panels (on a narrow screen they start folded)."""
+        self.screen.toggle_class("-side-open")
 
     def action_show_procedure(self, name: str) -> None:
         """Bring a procedure's tab to the front."""
