@@ -238,7 +238,8 @@ def test_motion_panel_segments_feasibility_and_every_action_in_palette_and_foote
                 "Procedure: play"} <= titles
         keys = {binding.key: binding.action for binding in app.BINDINGS}
         assert keys == {"f5": "start_run", "f6": "toggle_pause", "f7": "stop_run", "f8": "emergency_stop",
-                        "ctrl+q": "quit", "f2": "next_tab", "shift+f2": "previous_tab", "f3": "toggle_panels"}
+                        "ctrl+q": "quit", "f2": "next_tab", "shift+f2": "previous_tab", "f3": "toggle_panels",
+                        "f4": "next_pace", "f9": "toggle_units"}
 
     drive(script)
 
@@ -282,6 +283,10 @@ def test_selftune_starts_from_its_tab_on_the_mill_and_logs_its_model(tmp_path):
         await pilot.pause()
         await pilot.press("f5")
         await until(pilot, lambda: app.last_result is not None, "self-tuning to end")
+        await pilot.pause()
+        convergence = app.query_one(ConvergenceView)  # once stuck at "no valid cycle yet" here
+        assert convergence.key is not None and len(convergence.history) >= 1
+        assert "no valid cycle yet" not in str(app.query_one("#convergence-plot").render())
 
     app = drive(script, rig="mill")
     assert app.last_result["verdict"] == "ok", app.last_result

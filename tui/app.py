@@ -37,7 +37,9 @@ from tui.event_log import EventLog
 from tui.feed import Batch
 from tui.live_view import LiveView
 from tui.motion_panel import MotionPanel
+from tui.pace import PACES, pace_label
 from tui.procedure_form import ProcedureForm
+from tui.results import ResultsPanel
 from tui.rig_link import RigLink, RunRequest
 from tui.rig_panel import RigPanel
 from tui.run_controls import RunControls
@@ -85,6 +87,7 @@ class BenchConsole(App):
     Screen.-short #events { display: none; }
     Screen.-short LiveView .error { display: none; }
     Screen.-short ConvergenceView { display: none; }
+    Screen.-narrow ResultsPanel #result-plots { display: none; }
     """
     HORIZONTAL_BREAKPOINTS = [(0, "-narrow"), (NARROW_BELOW, "-wide")]
     """Below `NARROW_BELOW` columns the rig and motion panels fold away (F3 toggles them either way)."""
@@ -97,7 +100,9 @@ class BenchConsole(App):
         Binding("f6", "toggle_pause", "Pause", priority=True),
         Binding("f7", "stop_run", "Stop", priority=True),
         Binding("f8", "emergency_stop", "E-STOP", priority=True),
+        Binding("f4", "next_pace", "Pace", priority=True),
         Binding("f3", "toggle_panels", "Panels", priority=True),
+        Binding("f9", "toggle_units", "Units/codes", priority=True),
         Binding("ctrl+q", "quit", "Quit", priority=True),
     ]
 
@@ -115,6 +120,8 @@ class BenchConsole(App):
         """The result of the newest run that ended."""
         self.cycles_seen = 0
         """Cycle summaries shown for the current run."""
+        self.run_cycles: list[dict] = []
+        """The current (or newest) run's cycle summaries, for its results panel."""
         self._rig_worker: Worker | None = None
         self._quitting = False
         self._switch_interval = sys.getswitchinterval()
@@ -140,8 +147,9 @@ class BenchConsole(App):
                         yield TabPane(spec.name, id=f"tab-{spec.name}")  # its form comes when first shown
                 yield RunControls(id="controls")
                 with Horizontal(id="views"):
-                    yield LiveView(axes, id="live")
+                    yield LiveView(list(self.link.profile.axes), id="live")
                     with Vertical(id="history"):
+                        yield ResultsPanel(axes, id="results")
                         yield ConvergenceView(axes, id="convergence")
                         yield CycleTable(id="cycles")
                 yield EventLog(id="events")
@@ -183,6 +191,7 @@ class BenchConsole(App):
             events.add_event(event)
         if batch.cycles:
             self.cycles_seen += len(batch.cycles)
+            self.run_cycles += batch.cycles
             self.query_one(CycleTable).add_cycles(batch.cycles)
             self.query_one(ConvergenceView).add_cycles(batch.cycles)
             self._plots_stale = True
@@ -205,6 +214,7 @@ class BenchConsole(App):
             self.run_state = batch.state
         if batch.result is not None:
             self.last_result = batch.result
+            self.query_one(ResultsPanel).show(batch.result, self.run_cycles)
             verdict = batch.result.get("verdict")
             text = (f"{batch.result.get('procedure', 'run')}: {verdict}, {batch.result.get('cycles', 0)} cycles"
                     + (f", log {batch.result['log']}" if "log" in batch.result else ""))
@@ -215,8 +225,9 @@ class BenchConsole(App):
 
     def _update_controls(self) -> None:
         detail = f"cycle {self.cycles_seen}" if self.link.busy else ""
+        detail = f"pace {pace_label(self.link.pacer.pace)}  {detail}".rstrip()
         if not self.link.busy and self.last_result is not None:
-            detail = f"last: {self.last_result.get('verdict')}  {self.last_result.get('log', '')}"
+            detail += f"  last: {self.last_result.get('verdict')}  {self.last_result.get('log', '')}"
         connected = self.run_state not in _NOT_CONNECTED
         form = self.form
         self.query_one(RunControls).show(self.run_state, self.link.busy, self.link.paused,
@@ -279,7 +290,8 @@ class BenchConsole(App):
         except BadValue as exc:
             self.notify(str(exc), severity="error")
             return
-        self.cycles_seen, self._samples = 0, None
+        self.cycles_seen, self._samples, self.run_cycles = 0, None, []
+        self.query_one(ResultsPanel).hide()
         self.query_one(CycleTable).reset()
         self.query_one(ConvergenceView).reset()
         own = {f.dest: values[f.dest] for f in form.fields if f.own}
@@ -316,6 +328,24 @@ class BenchConsole(App):
     def action_previous_tab(self) -> None:
         """Bring the previous procedure's tab to the front."""
         self.action_next_tab(-1)
+
+    def action_next_pace(self) -> None:
+        """Step the pace of lockstep runs: as fast as possible, real time, 2×, 5×, 10×."""
+        paces = list(PACES)
+        here = paces.index(self.link.pacer.pace) if self.link.pacer.pace in paces else 0
+        self.set_pace(paces[(here + 1) % len(paces)])
+
+    def set_pace(self, pace: float | None) -> None:
+        """Set the pace of lockstep runs (None: as fast as possible); it applies from the next tick."""
+        self.link.pacer.set_pace(pace)
+        self.notify(f"pace: {pace_label(pace)}")
+        self._update_controls()
+
+    def action_toggle_units(self) -> None:
+        """Draw the live traces in engineering units (the profile's calibrations) or in codes."""
+        live = self.query_one(LiveView)
+        live.toggle_units()
+        self.notify("traces in " + ("engineering units" if live.in_units else "codes"))
 
     def action_toggle_panels(self) -> None:
         """Show or fold the rig and motion panels (on a narrow screen they start folded)."""
@@ -354,7 +384,12 @@ class BenchConsole(App):
         yield SystemCommand("Stop run", "Stop at the end of the current cycle (F7)", self.action_stop_run)
         yield SystemCommand("Emergency stop", "DACs to safe codes and the clock stopped now (F8)",
                             self.action_emergency_stop)
+        yield SystemCommand("Units / codes", "Live traces in engineering units or in codes (F9)",
+                            self.action_toggle_units)
         yield SystemCommand("Load motion", "Load the motion named in the motion panel", self.action_load_motion)
+        for pace in PACES:
+            yield SystemCommand(f"Pace: {pace_label(pace)}", "Pace of lockstep runs (F4 steps through them)",
+                                lambda pace=pace: self.set_pace(pace))
         for spec in self.procedures:
             yield SystemCommand(f"Procedure: {spec.name}", spec.help,
                                 lambda name=spec.name: self.action_show_procedure(name))

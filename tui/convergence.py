@@ -1,4 +1,4 @@
-"""`ConvergenceView`: per-cycle error of each axis across the run, and the newest SP6 / model."""
+"""`ConvergenceView`: each valid cycle's error (or other per-cycle figure) across the run; the newest SP6 or model."""
 
 from __future__ import annotations
 
@@ -22,11 +22,24 @@ SPOILED = ("repeat", "aborted")
 
 
 def error_key(summary: Mapping[str, Any]) -> str | None:
-    """The per-axis error field of a cycle summary to plot (a preferred one, else any ``*error*`` list)."""
+    """The per-cycle figure of a summary to plot across the run.
+
+    A per-axis error list (a preferred one, else any ``*error*`` list); else a single figure
+    the procedure reports each cycle: an error or RMS (selftune's tracking and prediction
+    error), else a fit (identify's ``fit_pct``), else a gain (sweep's, per frequency).
+    """
     for key in ERROR_KEYS:
         if isinstance(summary.get(key), (list, tuple)):
             return key
-    return next((k for k, v in summary.items() if "error" in k and isinstance(v, (list, tuple))), None)
+    lists = [k for k, v in summary.items() if "error" in k and isinstance(v, (list, tuple))]
+    if lists:
+        return lists[0]
+    numbers = [k for k, v in summary.items() if isinstance(v, (int, float)) and not isinstance(v, bool)]
+    for wanted in ("error", "rms", "fit_pct", "gain"):
+        found = next((k for k in numbers if wanted in k and not k.endswith("_ci")), None)
+        if found:
+            return found
+    return None
 
 
 class ConvergenceView(Vertical):
@@ -67,8 +80,11 @@ class ConvergenceView(Vertical):
             if summary.get("verdict") in SPOILED:
                 continue
             self.key = self.key or error_key(summary)
-            if self.key and isinstance(summary.get(self.key), (list, tuple)):
-                self.history.append([float(v) for v in summary[self.key]])
+            value = summary.get(self.key) if self.key else None
+            if isinstance(value, (list, tuple)):
+                self.history.append([float(v) for v in value])
+            elif isinstance(value, (int, float)) and not isinstance(value, bool):
+                self.history.append([float(value)])
             if "sp6" in summary:
                 self.query_one("#model", Static).update(f"SP6 {format_value(summary['sp6'])}")
 

@@ -32,6 +32,7 @@ from bench.start import RunHandle, RunSettings, parse_plant_params, start_run
 from drivers.errors import BenchError
 from drivers.profile import RigProfile
 from tui.feed import FeedLog, RunFeed
+from tui.pace import PacedInterface, Pacer
 
 _POLL_S = 0.1  # heartbeat poll between runs, s; also the latency of picking up a new run
 
@@ -85,6 +86,9 @@ class RigLink:
         self._identity: dict[str, Any] = {}
         self._log: RunRecord | None = None
         self._last_t = 0.0
+        self.pacer = Pacer(on_hold=lambda: self.feed.state("paused"))
+        """The pace of lockstep runs and the mid-cycle hold of a paused one (set from the UI thread)."""
+        self._lockstep = False
 
     # --- the UI thread's side -----------------------------------------------------------------
     @property
@@ -104,15 +108,17 @@ class RigLink:
         return True
 
     def pause(self) -> None:
-        """Hold at the next cycle boundary."""
+        """Hold a lockstep run before its next tick (mid-cycle), a realtime one at the next cycle boundary."""
         with self._lock:
             if not self._busy or self._paused:
                 return
             self._paused = True
             if self._handle is not None:
-                self._handle.pause()
+                self._hold(self._handle)
+            lockstep = self._lockstep
         self.feed.state("pausing")
-        self._operator_event("pause", "operator: pause at the next cycle boundary")
+        self._operator_event("pause", "operator: pause " + ("at the next tick" if lockstep
+                                                            else "at the next cycle boundary"))
 
     def resume(self) -> None:
         """Continue after `pause`."""
@@ -122,6 +128,7 @@ class RigLink:
             self._paused = False
             if self._handle is not None:
                 self._handle.resume()
+            self.pacer.release()
         self.feed.state("running")
         self._operator_event("resume", "operator: resume")
 
@@ -138,6 +145,7 @@ class RigLink:
             self._stop_pending, self._paused = True, False
             if self._handle is not None:
                 self._handle.stop()
+            self.pacer.release()
         self.feed.state("stopping")
         self._operator_event("stop-request", "operator: stop at the cycle boundary")
 
@@ -149,6 +157,7 @@ class RigLink:
             self._estop_pending, self._paused = True, False
             if self._handle is not None:
                 self._handle.emergency_stop()
+            self.pacer.release()
         self.feed.state("emergency stop")
 
     def shutdown(self) -> None:
@@ -224,7 +233,11 @@ class RigLink:
         spec, run, iface = request.spec, request.run, session.iface
         try:
             iface.clock.configure(run.interval or self.profile.sample_interval_s, run.mode)
-            run_session = dataclasses.replace(session, first_scan=iface.clock.start())
+            lockstep = run.mode == "lockstep"
+            # A lockstep rig ticks only when asked: the console paces the asking (tui.pace).
+            paced = PacedInterface(iface, self.pacer) if lockstep else iface
+            self.pacer.reset()
+            run_session = dataclasses.replace(session, iface=paced, first_scan=iface.clock.start())
             handle = start_run(spec, request.options, run, run_session, on_cycle=self._on_cycle,
                                feed=lambda log: FeedLog(log, self.feed), console=True)
         except (BenchError, ValueError) as exc:
@@ -233,8 +246,9 @@ class RigLink:
         self.feed.snapshot = self._snapshot
         with self._lock:
             self._handle, self._log, self._last_t = handle, handle.runner.log, 0.0
+            self._lockstep = lockstep
             if self._paused:
-                handle.pause()
+                self._hold(handle)
             if self._stop_pending:
                 handle.stop()
             if self._estop_pending:
@@ -254,6 +268,13 @@ class RigLink:
             with self._lock:
                 self._busy = self._paused = False
             self.feed.finished(result)
+
+    def _hold(self, handle: RunHandle) -> None:
+        # Lockstep: the pacer holds before the next tick. Realtime: the runner at the boundary.
+        if self._lockstep:
+            self.pacer.hold()
+        else:
+            handle.pause()
 
     def _on_cycle(self, state: RunState, summary: dict[str, Any]) -> None:
         # Runs on the rig thread at the cycle boundary; a pending pause takes hold right after.
