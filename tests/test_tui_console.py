@@ -239,7 +239,7 @@ def test_motion_panel_segments_feasibility_and_every_action_in_palette_and_foote
         keys = {binding.key: binding.action for binding in app.BINDINGS}
         assert keys == {"f5": "start_run", "f6": "toggle_pause", "f7": "stop_run", "f8": "emergency_stop",
                         "ctrl+q": "quit", "f2": "next_tab", "shift+f2": "previous_tab", "f3": "toggle_panels",
-                        "f4": "next_pace", "f9": "toggle_units"}
+                        "f4": "next_pace", "f9": "toggle_units", "ctrl+o": "connect"}
 
     drive(script)
 

@@ -44,6 +44,10 @@ def test_tabs_controls_and_live_plot_are_on_screen(size, rig):
     async def main() -> None:
         async with app.run_test(size=size) as pilot:
             await connected(app, pilot)
+            give_up = time.monotonic() + 30
+            while not screen_text(app)[-1].strip():  # the footer fills in once the bindings are known
+                assert time.monotonic() < give_up, "the footer never showed"
+                await pilot.pause(0.02)
             shot["rows"] = screen_text(app)
             await pilot.press("ctrl+q")
 

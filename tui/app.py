@@ -31,6 +31,7 @@ from bench.procedures import specs
 from bench.procedures.spec import ProcedureSpec
 from bench.start import run_settings
 from drivers.errors import BadValue, BenchError
+from tui.connect import ConnectScreen
 from tui.convergence import ConvergenceView
 from tui.cycle_table import CycleTable
 from tui.event_log import EventLog
@@ -103,6 +104,7 @@ class BenchConsole(App):
         Binding("f4", "next_pace", "Pace", priority=True),
         Binding("f3", "toggle_panels", "Panels", priority=True),
         Binding("f9", "toggle_units", "Units/codes", priority=True),
+        Binding("ctrl+o", "connect", "Connect", priority=True),
         Binding("ctrl+q", "quit", "Quit", priority=True),
     ]
 
@@ -123,6 +125,7 @@ class BenchConsole(App):
         self.run_cycles: list[dict] = []
         """The current (or newest) run's cycle summaries, for its results panel."""
         self._rig_worker: Worker | None = None
+        self._reconnecting = False
         self._quitting = False
         self._switch_interval = sys.getswitchinterval()
         self._samples: tuple[int, list] | None = None
@@ -179,8 +182,8 @@ class BenchConsole(App):
     # --- what the rig thread produced -----------------------------------------------------------
     def refresh_from_rig(self) -> None:
         """Show everything that arrived since the last refresh (called every `REFRESH_S`)."""
-        if not self.is_running:
-            return  # a last timer tick or worker message while the app shuts down
+        if not self.is_running or self._reconnecting:
+            return  # a last timer tick while the app shuts down, or the screen being rebuilt
         batch = self.link.feed.take()
         self._show(batch)
         self._update_controls()
@@ -253,7 +256,7 @@ class BenchConsole(App):
 
     def on_worker_state_changed(self, message: Worker.StateChanged) -> None:
         """The rig thread ended: say why, and finish quitting if that was asked."""
-        if message.worker is not self._rig_worker or not message.worker.is_finished:
+        if message.worker is not self._rig_worker or not message.worker.is_finished or self._reconnecting:
             return
         if message.state == WorkerState.ERROR:
             error = message.worker.error
@@ -329,6 +332,42 @@ class BenchConsole(App):
         """Bring the previous procedure's tab to the front."""
         self.action_next_tab(-1)
 
+    def action_connect(self) -> None:
+        """Ask for another rig or transport, then reconnect (between runs only)."""
+        if self.link.busy:
+            self.notify("a run is on: stop it before connecting to another rig", severity="warning")
+            return
+        self.push_screen(ConnectScreen(self.link.rig, self.link.transport), self._reconnect)
+
+    async def _reconnect(self, choice: tuple[str, str] | None) -> None:
+        """Close the rig, open ``choice`` (rig, transport) and rebuild the screen for its axes and defaults."""
+        if choice is None or self.link.busy:
+            return
+        rig, transport = choice
+        old = self.link
+        same_rig = rig == old.rig
+        try:
+            # Faults and plant overrides were given for the old rig: they stay only on the same one.
+            link = RigLink(rig, transport, seed=old.seed, node=old.node, faults=old.faults if same_rig else (),
+                           plant_params=old.plant_params if same_rig else ())
+        except BenchError as exc:
+            self.notify(f"cannot connect: {exc}", severity="error")
+            return
+        link.pacer.set_pace(old.pacer.pace)
+        self._reconnecting = True
+        try:
+            old.shutdown()
+            if self._rig_worker is not None:
+                await self._rig_worker.wait()
+            self.link, self.run_state, self.last_result = link, "connecting", None
+            self.cycles_seen, self.run_cycles, self._samples = 0, [], None
+            self.sub_title = f"{link.profile.name} via {transport}"
+            await self.recompose()
+        finally:
+            self._reconnecting = False
+        self._rig_worker = self.run_worker(self._serve_rig, name="rig", group="rig", thread=True,
+                                           exit_on_error=False)
+
     def action_next_pace(self) -> None:
         """Step the pace of lockstep runs: as fast as possible, real time, 2×, 5×, 10×."""
         paces = list(PACES)
@@ -384,6 +423,8 @@ class BenchConsole(App):
         yield SystemCommand("Stop run", "Stop at the end of the current cycle (F7)", self.action_stop_run)
         yield SystemCommand("Emergency stop", "DACs to safe codes and the clock stopped now (F8)",
                             self.action_emergency_stop)
+        yield SystemCommand("Connect to a rig…", "Change the rig profile or the transport (ctrl+o)",
+                            self.action_connect)
         yield SystemCommand("Units / codes", "Live traces in engineering units or in codes (F9)",
                             self.action_toggle_units)
         yield SystemCommand("Load motion", "Load the motion named in the motion panel", self.action_load_motion)

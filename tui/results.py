@@ -102,12 +102,27 @@ def _identify(result: Mapping[str, Any], cycles: Sequence[Mapping[str, Any]], ax
     return f
 
 
+def _poles(poles: Any) -> str | None:
+    """``[[re, im], …]`` as ``0.035±0.244j, 0.006`` (a conjugate pair once), or None."""
+    if not isinstance(poles, list) or not poles:
+        return None
+    out: list[str] = []
+    for pole in poles:
+        re_im = _numbers(pole) if isinstance(pole, list) else [float(pole), 0.0]
+        if not re_im or len(re_im) < 2:
+            return None
+        re, im = re_im[0], re_im[1]
+        if im < 0:
+            continue  # the conjugate of one already shown
+        out.append(f"{re:.4g}±{im:.4g}j" if im > 0 else f"{re:.4g}")
+    return ", ".join(out)
+
+
 def _selftune(result: Mapping[str, Any], cycles: Sequence[Mapping[str, Any]], axes: Sequence[str]) -> Figures:
     f = Figures()
     f.add("model order", result.get("order"))
-    f.add("design poles", result.get("design_poles"))
-    poles = result.get("closed_loop_poles")
-    f.add("closed-loop poles", poles[:4] if isinstance(poles, list) else poles)
+    f.add("design poles", _poles(result.get("design_poles")))
+    f.add("closed-loop poles", _poles(result.get("closed_loop_poles")))
     f.add("dominant-pole error", result.get("dominant_pole_error"))
     f.add("overshoot", result.get("overshoot_pct"), "%")
     f.add("designed overshoot", result.get("designed_overshoot_pct"), "%")
@@ -128,12 +143,19 @@ def _selftune(result: Mapping[str, Any], cycles: Sequence[Mapping[str, Any]], ax
 
 def _sweep(result: Mapping[str, Any], cycles: Sequence[Mapping[str, Any]], axes: Sequence[str]) -> Figures:
     f = Figures()
-    for label, key in (("natural frequency", "natural_frequency_hz"), ("fitted factors", "factors"),
-                       ("fit gain error", "gain_error")):
+    for axis, fit in (result.get("factors") or {}).items():
+        if not isinstance(fit, Mapping):
+            continue
+        f.add(f"{axis} fitted gain", fit.get("gain"))
+        f.add(f"{axis} real poles", _numbers(fit.get("real_poles_s")), "s")
+        for mode in fit.get("complex_poles") or []:
+            if isinstance(mode, Mapping):
+                f.lines.append(f"{axis} mode: {format_value(mode.get('wn_hz'))} Hz, ζ {format_value(mode.get('zeta'))}")
+    for label, key in (("natural frequency", "natural_frequency_hz"), ("fit gain error", "gain_error")):
         value = result.get(key)
         if isinstance(value, Mapping):
             for axis, v in value.items():
-                f.add(f"{label} {axis}", v, "Hz" if key == "natural_frequency_hz" else "")
+                f.add(f"{axis} {label}", v, "Hz" if key == "natural_frequency_hz" else "")
     gains, phases = [], []
     for j, (axis, data) in enumerate((result.get("axes") or {}).items()):
         points = data.get("points") if isinstance(data, Mapping) else None
@@ -169,8 +191,9 @@ def _speedup(result: Mapping[str, Any], cycles: Sequence[Mapping[str, Any]], axe
     f.add("chosen duration", result.get("chosen_duration"), "s")
     f.add("stop reason", result.get("stop_reason"))
     f.add("final peak error", result.get("final_peak_error"))
-    for c in cycles[-6:]:
-        sp = "  ".join(f"{k.upper()} {format_value(c[k])}" for k in (f"sp{i}" for i in range(1, 7)) if k in c)
+    for c in cycles[-4:]:
+        sp = "  ".join(f"{k.upper()} {format_value(c[k])}" for k in (f"sp{i}" for i in range(1, 7))
+                       if c.get(k) is not None)
         if "duration_s" in c or sp:
             f.lines.append(f"cycle {c.get('cycle')}: {format_value(c.get('duration_s', ''))} s  {sp}")
     durations = _per_cycle(cycles, "duration_s")
@@ -238,7 +261,7 @@ class ResultsPanel(Vertical):
     ResultsPanel { height: 3fr; border: round $accent; display: none; }
     ResultsPanel.-shown { display: block; }
     ResultsPanel #result-figures { width: 1fr; height: 1fr; padding: 0 1; }
-    ResultsPanel #result-plots { width: 2fr; }
+    ResultsPanel #result-plots { width: 1fr; }
     ResultsPanel LinePlot { min-height: 5; }
     """
 
