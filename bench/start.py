@@ -233,7 +233,7 @@ def start_run(spec: ProcedureSpec, options: Any, run: RunSettings, session: RigS
             was logged.
     """
     if isinstance(options, Mapping):
-        options = spec.make_settings(options, rig=session.profile.name)
+        options = spec.make_settings(options, rig=session.profile)
     _, placed = split_faults(run.fault)
     session.beyond_limits = []
     procedure = spec.build(options, run, session)

@@ -31,13 +31,16 @@ from bench.procedures import specs
 from bench.procedures.spec import ProcedureSpec
 from bench.start import run_settings
 from drivers.errors import BadValue, BenchError
+from tui.connect import ConnectScreen
 from tui.convergence import ConvergenceView
 from tui.cycle_table import CycleTable
 from tui.event_log import EventLog
 from tui.feed import Batch
 from tui.live_view import LiveView
 from tui.motion_panel import MotionPanel
+from tui.pace import PACES, pace_label
 from tui.procedure_form import ProcedureForm
+from tui.results import ResultsPanel
 from tui.rig_link import RigLink, RunRequest
 from tui.rig_panel import RigPanel
 from tui.run_controls import RunControls
@@ -49,6 +52,10 @@ PLOT_PERIOD_S = 0.5
 GIL_SWITCH_S = 0.0005
 """The interpreter's thread switch interval while the console runs, s (see `BenchConsole.on_mount`)."""
 _NOT_CONNECTED = ("connecting", "closed")
+NARROW_BELOW = 130
+"""Columns below which the side panels fold away, so tabs, controls and the live view keep the width."""
+SHORT_BELOW = 40
+"""Rows below which the event log and the secondary plots fold away."""
 
 
 class BenchConsole(App):
@@ -71,12 +78,33 @@ class BenchConsole(App):
     #procedures { height: 12; }
     #views { height: 1fr; }
     #history { width: 1fr; }
+    Screen.-narrow #side { display: none; }
+    Screen.-narrow.-side-open #side { display: block; width: 40; }
+    Screen.-narrow.-side-open #history { display: none; }
+    Screen.-wide.-side-open #side { display: none; }
+    Screen.-narrow #history { width: 34; }
+    Screen.-narrow RunControls Button { width: auto; min-width: 10; }
+    Screen.-short #procedures { height: 8; }
+    Screen.-short #events { display: none; }
+    Screen.-short LiveView .error { display: none; }
+    Screen.-short ConvergenceView { display: none; }
+    Screen.-narrow ResultsPanel #result-plots { display: none; }
     """
+    HORIZONTAL_BREAKPOINTS = [(0, "-narrow"), (NARROW_BELOW, "-wide")]
+    """Below `NARROW_BELOW` columns the rig and motion panels fold away (F3 toggles them either way)."""
+    VERTICAL_BREAKPOINTS = [(0, "-short"), (SHORT_BELOW, "-tall")]
+    """Below `SHORT_BELOW` rows the event log, error plots and convergence plot fold away."""
     BINDINGS = [
+        Binding("f2", "next_tab", "Next tab", priority=True),
+        Binding("shift+f2", "previous_tab", "Previous tab", show=False, priority=True),
         Binding("f5", "start_run", "Start", priority=True),
-        Binding("f6", "toggle_pause", "Pause/Resume", priority=True),
+        Binding("f6", "toggle_pause", "Pause", priority=True),
         Binding("f7", "stop_run", "Stop", priority=True),
         Binding("f8", "emergency_stop", "E-STOP", priority=True),
+        Binding("f4", "next_pace", "Pace", priority=True),
+        Binding("f3", "toggle_panels", "Panels", priority=True),
+        Binding("f9", "toggle_units", "Units/codes", priority=True),
+        Binding("ctrl+o", "connect", "Connect", priority=True),
         Binding("ctrl+q", "quit", "Quit", priority=True),
     ]
 
@@ -94,7 +122,10 @@ class BenchConsole(App):
         """The result of the newest run that ended."""
         self.cycles_seen = 0
         """Cycle summaries shown for the current run."""
+        self.run_cycles: list[dict] = []
+        """The current (or newest) run's cycle summaries, for its results panel."""
         self._rig_worker: Worker | None = None
+        self._reconnecting = False
         self._quitting = False
         self._switch_interval = sys.getswitchinterval()
         self._samples: tuple[int, list] | None = None
@@ -114,13 +145,14 @@ class BenchConsole(App):
                 with TabbedContent(id="procedures"):
                     for spec in self.procedures[:1]:
                         with TabPane(spec.name, id=f"tab-{spec.name}"):
-                            yield ProcedureForm(spec, self.link.profile.name, id=f"form-{spec.name}")
+                            yield ProcedureForm(spec, self.link.profile, id=f"form-{spec.name}")
                     for spec in self.procedures[1:]:
                         yield TabPane(spec.name, id=f"tab-{spec.name}")  # its form comes when first shown
                 yield RunControls(id="controls")
                 with Horizontal(id="views"):
-                    yield LiveView(axes, id="live")
+                    yield LiveView(list(self.link.profile.axes), id="live")
                     with Vertical(id="history"):
+                        yield ResultsPanel(axes, id="results")
                         yield ConvergenceView(axes, id="convergence")
                         yield CycleTable(id="cycles")
                 yield EventLog(id="events")
@@ -150,8 +182,8 @@ class BenchConsole(App):
     # --- what the rig thread produced -----------------------------------------------------------
     def refresh_from_rig(self) -> None:
         """Show everything that arrived since the last refresh (called every `REFRESH_S`)."""
-        if not self.is_running:
-            return  # a last timer tick or worker message while the app shuts down
+        if not self.is_running or self._reconnecting:
+            return  # a last timer tick while the app shuts down, or the screen being rebuilt
         batch = self.link.feed.take()
         self._show(batch)
         self._update_controls()
@@ -162,6 +194,7 @@ class BenchConsole(App):
             events.add_event(event)
         if batch.cycles:
             self.cycles_seen += len(batch.cycles)
+            self.run_cycles += batch.cycles
             self.query_one(CycleTable).add_cycles(batch.cycles)
             self.query_one(ConvergenceView).add_cycles(batch.cycles)
             self._plots_stale = True
@@ -184,6 +217,7 @@ class BenchConsole(App):
             self.run_state = batch.state
         if batch.result is not None:
             self.last_result = batch.result
+            self.query_one(ResultsPanel).show(batch.result, self.run_cycles)
             verdict = batch.result.get("verdict")
             text = (f"{batch.result.get('procedure', 'run')}: {verdict}, {batch.result.get('cycles', 0)} cycles"
                     + (f", log {batch.result['log']}" if "log" in batch.result else ""))
@@ -194,8 +228,9 @@ class BenchConsole(App):
 
     def _update_controls(self) -> None:
         detail = f"cycle {self.cycles_seen}" if self.link.busy else ""
+        detail = f"pace {pace_label(self.link.pacer.pace)}  {detail}".rstrip()
         if not self.link.busy and self.last_result is not None:
-            detail = f"last: {self.last_result.get('verdict')}  {self.last_result.get('log', '')}"
+            detail += f"  last: {self.last_result.get('verdict')}  {self.last_result.get('log', '')}"
         connected = self.run_state not in _NOT_CONNECTED
         form = self.form
         self.query_one(RunControls).show(self.run_state, self.link.busy, self.link.paused,
@@ -216,12 +251,12 @@ class BenchConsole(App):
             name = (pane.id or "").removeprefix("tab-")
             spec = next((s for s in self.procedures if s.name == name), None)
             if spec is not None:
-                pane.mount(ProcedureForm(spec, self.link.profile.name, id=f"form-{spec.name}"))
+                pane.mount(ProcedureForm(spec, self.link.profile, id=f"form-{spec.name}"))
         self._update_controls()
 
     def on_worker_state_changed(self, message: Worker.StateChanged) -> None:
         """The rig thread ended: say why, and finish quitting if that was asked."""
-        if message.worker is not self._rig_worker or not message.worker.is_finished:
+        if message.worker is not self._rig_worker or not message.worker.is_finished or self._reconnecting:
             return
         if message.state == WorkerState.ERROR:
             error = message.worker.error
@@ -258,7 +293,8 @@ class BenchConsole(App):
         except BadValue as exc:
             self.notify(str(exc), severity="error")
             return
-        self.cycles_seen, self._samples = 0, None
+        self.cycles_seen, self._samples, self.run_cycles = 0, None, []
+        self.query_one(ResultsPanel).hide()
         self.query_one(CycleTable).reset()
         self.query_one(ConvergenceView).reset()
         own = {f.dest: values[f.dest] for f in form.fields if f.own}
@@ -284,6 +320,75 @@ class BenchConsole(App):
     def action_load_motion(self) -> None:
         """Load the motion named in the motion panel."""
         self.query_one(MotionPanel).action_load_motion()
+
+    def action_next_tab(self, step: int = 1) -> None:
+        """Bring the next procedure's tab to the front (``step`` -1: the previous one)."""
+        tabs = self.query_one("#procedures", TabbedContent)
+        names = [f"tab-{spec.name}" for spec in self.procedures]
+        here = names.index(tabs.active) if tabs.active in names else 0
+        tabs.active = names[(here + step) % len(names)]
+
+    def action_previous_tab(self) -> None:
+        """Bring the previous procedure's tab to the front."""
+        self.action_next_tab(-1)
+
+    def action_connect(self) -> None:
+        """Ask for another rig or transport, then reconnect (between runs only)."""
+        if self.link.busy:
+            self.notify("a run is on: stop it before connecting to another rig", severity="warning")
+            return
+        self.push_screen(ConnectScreen(self.link.rig, self.link.transport), self._reconnect)
+
+    async def _reconnect(self, choice: tuple[str, str] | None) -> None:
+        """Close the rig, open ``choice`` (rig, transport) and rebuild the screen for its axes and defaults."""
+        if choice is None or self.link.busy:
+            return
+        rig, transport = choice
+        old = self.link
+        same_rig = rig == old.rig
+        try:
+            # Faults and plant overrides were given for the old rig: they stay only on the same one.
+            link = RigLink(rig, transport, seed=old.seed, node=old.node, faults=old.faults if same_rig else (),
+                           plant_params=old.plant_params if same_rig else ())
+        except BenchError as exc:
+            self.notify(f"cannot connect: {exc}", severity="error")
+            return
+        link.pacer.set_pace(old.pacer.pace)
+        self._reconnecting = True
+        try:
+            old.shutdown()
+            if self._rig_worker is not None:
+                await self._rig_worker.wait()
+            self.link, self.run_state, self.last_result = link, "connecting", None
+            self.cycles_seen, self.run_cycles, self._samples = 0, [], None
+            self.sub_title = f"{link.profile.name} via {transport}"
+            await self.recompose()
+        finally:
+            self._reconnecting = False
+        self._rig_worker = self.run_worker(self._serve_rig, name="rig", group="rig", thread=True,
+                                           exit_on_error=False)
+
+    def action_next_pace(self) -> None:
+        """Step the pace of lockstep runs: as fast as possible, real time, 2×, 5×, 10×."""
+        paces = list(PACES)
+        here = paces.index(self.link.pacer.pace) if self.link.pacer.pace in paces else 0
+        self.set_pace(paces[(here + 1) % len(paces)])
+
+    def set_pace(self, pace: float | None) -> None:
+        """Set the pace of lockstep runs (None: as fast as possible); it applies from the next tick."""
+        self.link.pacer.set_pace(pace)
+        self.notify(f"pace: {pace_label(pace)}")
+        self._update_controls()
+
+    def action_toggle_units(self) -> None:
+        """Draw the live traces in engineering units (the profile's calibrations) or in codes."""
+        live = self.query_one(LiveView)
+        live.toggle_units()
+        self.notify("traces in " + ("engineering units" if live.in_units else "codes"))
+
+    def action_toggle_panels(self) -> None:
+        """Show or fold the rig and motion panels (on a narrow screen they start folded)."""
+        self.screen.toggle_class("-side-open")
 
     def action_show_procedure(self, name: str) -> None:
         """Bring a procedure's tab to the front."""
@@ -318,7 +423,14 @@ class BenchConsole(App):
         yield SystemCommand("Stop run", "Stop at the end of the current cycle (F7)", self.action_stop_run)
         yield SystemCommand("Emergency stop", "DACs to safe codes and the clock stopped now (F8)",
                             self.action_emergency_stop)
+        yield SystemCommand("Connect to a rig…", "Change the rig profile or the transport (ctrl+o)",
+                            self.action_connect)
+        yield SystemCommand("Units / codes", "Live traces in engineering units or in codes (F9)",
+                            self.action_toggle_units)
         yield SystemCommand("Load motion", "Load the motion named in the motion panel", self.action_load_motion)
+        for pace in PACES:
+            yield SystemCommand(f"Pace: {pace_label(pace)}", "Pace of lockstep runs (F4 steps through them)",
+                                lambda pace=pace: self.set_pace(pace))
         for spec in self.procedures:
             yield SystemCommand(f"Procedure: {spec.name}", spec.help,
                                 lambda name=spec.name: self.action_show_procedure(name))
