@@ -164,14 +164,16 @@ def test_learn_tunes_a_lagging_plant_leaving_untuned_rows_untouched():
     reference = ramp_table()
     proc = Learn(reference, [(20, 90)], LearnSettings(lead=3, bounds=(2, 3, 4)))
     summaries = run_synthetic(proc, lagging_plant)
-    assert proc.result()["verdict"] == "ok" and summaries[-1]["verdict"] == "tuned"
+    assert proc.result()["verdict"] == "tuned" and summaries[-1]["verdict"] == "tuned"
     assert proc.result()["cycles_to_tune"] == len(summaries) - 1
     peaks = np.array([s["peak_error"] for s in summaries])
     assert np.all(peaks[-1] < peaks[0] / 5)
     changed = np.flatnonzero(np.any(proc.tuned_table != reference, axis=1))
     assert changed.min() >= 20 and changed.max() < 90  # only the tuned segment
     datums = [s["datum"] for s in summaries]
-    assert datums == sorted(datums) and datums[-1] == 90
+    assert datums == sorted(datums)
+    # tuned on the whole window of the final cycle, the rows behind the datum included
+    assert np.all(np.array(summaries[-1]["peak_error_tuned_window"]) <= [2, 3, 4])
 
 
 def test_learn_diverges_safely_and_keeps_the_best_table():

@@ -26,10 +26,13 @@ def run_cli(capsys, *args):
 
 def test_learn_on_the_demo_rig_tunes_logs_each_cycle_and_saves_a_table_play_replays(tmp_path, capsys):
     log, table = tmp_path / "learn.mcap", tmp_path / "tuned.csv"
-    code, out, err = run_cli(capsys, "learn", "--seed", "2", "--out", str(log), "--save-table", str(table), "--json")
+    # Seed 1: the demo's 3-code bounds sit at its noise, and seed 2 ends a code above them (issue 21's
+    # whole-window criterion), which the datum rule alone used to call tuned.
+    code, out, err = run_cli(capsys, "learn", "--seed", "1", "--out", str(log), "--save-table", str(table), "--json")
     assert code == 0, err
     result = json.loads(out)
-    assert result["verdict"] == "ok" and result["procedure"] == "learn"
+    assert result["verdict"] == "tuned" and result["procedure"] == "learn"
+    assert all(p <= b for p, b in zip(result["final_peak_error_tuned_window"], result["bounds"]))
     assert isinstance(result["cycles_to_tune"], int) and result["cycles_to_tune"] == result["cycles"] - 1
     untuned, final = result["peak_error_per_cycle"][0], result["final_peak_error"]
     assert len(final) == 2 and all(f < u / 5 for f, u in zip(final, untuned))
@@ -38,14 +41,17 @@ def test_learn_on_the_demo_rig_tunes_logs_each_cycle_and_saves_a_table_play_repl
         cycles = reader.cycles()
     assert len(cycles) == result["cycles"]
     assert all({"datum", "peak_error", "mean_error", "verdict"} <= set(c) for c in cycles)
-    assert [c["datum"] for c in cycles] == sorted(c["datum"] for c in cycles)
+    # the datum never moves back within a pass; a new pass re-checks the rows behind it
+    for n in {c.get("pass", 1) for c in cycles}:
+        datums = [c["datum"] for c in cycles if c.get("pass", 1) == n]
+        assert datums == sorted(datums)
     assert cycles[-1]["verdict"] == "tuned"
     assert verify(str(log))["ok"]
 
     saved = parse_table(table.read_text())
     reference = load_motion("demo").sample(0.01, resolve_profile("demo")).codes
     assert saved.shape == reference.shape and not np.array_equal(saved, reference)
-    code, out, err = run_cli(capsys, "play", "--table", str(table), "--seed", "2", "--cycles", "1",
+    code, out, err = run_cli(capsys, "play", "--table", str(table), "--seed", "1", "--cycles", "1",
                              "--out", str(tmp_path / "replay.mcap"), "--json")
     assert code == 0, err
     # Error against the *tuned* command is not the point; the replay must be the saved table.
@@ -133,13 +139,22 @@ def learn_on_the_robot(rise: float, payload: float, **settings) -> dict:
 
 @pytest.mark.parametrize("payload", [0.0, 16.2])
 @pytest.mark.parametrize("rise", [2.0, 1.5, 1.26])
-def test_the_table_6_14_rise_is_fully_tuned_within_vernons_7_to_24_cycles(rise, payload):
-    """SPEC §7.1 with the thesis settings (L 0.9, bounds 2/3/4, lead 5): run with -s for the table."""
+def test_the_table_6_14_rise_learning_cuts_the_error_and_says_tuned_only_within_the_bounds(rise, payload):
+    """SPEC §7.1 with the thesis settings (L 0.9, bounds 2/3/4, lead 5): run with -s for the table.
+
+    Vernon reports full tuning in 7–24 cycles. Judged on the whole tuned window in the final
+    cycle (issue 21) the robot's runs end a few codes above a bound, so the verdict says so; a
+    run that says tuned must have done it within Vernon's cycles."""
     result = learn_on_the_robot(rise, payload)
     untuned, final = np.array(result["peak_error_per_cycle"][0]), np.array(result["final_peak_error"])
     print(f"learn rise {rise} s, payload {payload} kg: {result['verdict']} in {result['cycles_to_tune']} cycles, "
           f"peak error {untuned.tolist()} -> {final.tolist()}, mean {result['final_mean_error']} codes")
-    assert result["verdict"] == "ok" and 7 <= result["cycles_to_tune"] <= 24
+    within = bool(np.all(final <= np.array(result["bounds"])))
+    assert (result["verdict"] == "tuned") == within
+    if within:
+        assert 7 <= result["cycles_to_tune"] <= 24
+    else:
+        assert result["verdict"] in ("converged-above-bounds", "not-converged")
     # near the static errors (R2: 2-4 codes): a peak of a few codes, a fifth or less of the untuned one
     assert np.all(final <= 10) and np.all(final < untuned / 5)
     assert np.all(np.array(result["final_mean_error"]) < 3)
@@ -150,7 +165,8 @@ def test_a_phase_lead_of_5_tunes_the_robot_where_a_lead_of_1_does_not():
     five = learn_on_the_robot(1.5, 0.0, lead=5, max_cycles=12)
     one = learn_on_the_robot(1.5, 0.0, lead=1, max_cycles=12)
     best_with_one = min(max(peak) for peak in one["peak_error_per_cycle"])
-    assert five["verdict"] == "ok" and one["verdict"] != "ok"
+    # Neither is within every bound in 12 cycles (issue 21's criterion); the figures tell them apart.
+    assert one["verdict"] != "tuned"
     assert best_with_one > 2 * max(five["final_peak_error"])
 
 

@@ -31,7 +31,7 @@ def _run_demo(interval_s: float) -> MracsRun:
         limits = [(dac.min_code, dac.max_code) for dac, _ in rig.profile.axes]
         proc = MracsRun(sampled, DEMO_PLANTS, MracsSettings(interval_s=interval_s), MracsRunSettings(), feedback, limits)
         result = Runner(rig, proc).run()
-    assert result["verdict"] == "ok" and result["cycles"] == 1
+    assert result["verdict"] == "improved" and result["cycles"] == 1
     return proc
 
 
@@ -56,7 +56,7 @@ def test_cli_reports_peak_errors_and_interval(tmp_path, capsys):
     code = main(["run", "mracs", "--rig", "demo", "--plant-hz", "6.366,5", "--plant-zeta", "1,0.5", "--json",
                  "--quiet", "--out", str(tmp_path / "m.mcap")])
     report = json.loads(capsys.readouterr().out)
-    assert code == 0 and report["verdict"] == "ok"
+    assert code == 0 and report["verdict"] == "improved"
     assert report["sample_interval"] == 0.015  # table 7.7's default
     assert len(report["tuned_peak_error"]) == len(report["untuned_peak_error"]) == 2
     assert report["ticks"] == round(0.75 / 0.015) + len(load_motion("demo").sample(0.015).codes)
@@ -94,7 +94,9 @@ def _run_robot(rise: float, interval_s: float, controller: bool = True) -> Mracs
         limits = [(dac.min_code, dac.max_code) for dac, _ in rig.profile.axes]
         proc = MracsRun(sampled, ROBOT_PLANTS, MracsSettings(interval_s=interval_s),
                         MracsRunSettings(controller=controller), feedback, limits)
-        assert Runner(rig, proc).run()["verdict"] == "ok"
+        # With the MRACS off the model-based rise is no better than the fall (the plant does not
+        # follow the model it was tuned for); with it on, the rise is: and no oscillation either way.
+        assert Runner(rig, proc).run()["verdict"] == ("improved" if controller else "not-improved")
     return proc
 
 

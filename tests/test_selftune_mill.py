@@ -62,7 +62,9 @@ def groves():
 
 def test_usable_model_after_100_samples_then_the_designed_response(groves):
     proc, result, _ = groves
-    assert result["verdict"] == "ok" and result["switch_on_tick"] == 99 and result["switch_on_s"] == 0.495
+    assert result["verdict"] == "on-design" and result["switch_on_tick"] == 99 and result["switch_on_s"] == 0.495
+    # The real loop, measured from r and y alone: its pole pair's ωn, ζ near the design's 200 rad/s, 0.7.
+    assert result["measured_wn_zeta"] == pytest.approx([200.0, 0.7], rel=0.1)
     # Open loop before switch-on: the control is the reference, as applied in DAC codes (9.77 µm).
     np.testing.assert_allclose(np.abs(proc.u[:99]), 2 * 1e4 / 2048)
     assert proc.closed[99:].all() and not proc.closed[:99].any()
@@ -187,8 +189,11 @@ def test_cli_json_and_model_file(tmp_path, capsys):
     code = main(["run", "selftune", "--rig", "mill", "--duration", "2", "--json", "--quiet", "--out", str(out),
                  "--save-model", str(model)])
     report = json.loads(capsys.readouterr().out)
-    assert code == 0 and report["verdict"] == "ok"
-    assert {"switch_on_s", "overshoot_pct", "steady_state_error_um", "closed_loop_poles"} <= set(report)
+    # 2 s leaves two square-wave periods after the 1 s of settling: the loop measured on them
+    # (overshoot 20 % against the design's 4 %) is off design, and the exit code says so.
+    assert code == 1 and report["verdict"] == "off-design" and "overshoot" in report["verdict_reason"]
+    assert {"switch_on_s", "overshoot_pct", "steady_state_error_um", "closed_loop_poles",
+            "measured_closed_loop_poles", "measured_overshoot_pct", "measured_rise_time_s", "tolerance"} <= set(report)
     assert report["restarts"] == [] and [seg["from_s"] for seg in report["segments"]] == [report["switch_on_s"]]
     assert json.loads(model.read_text())["b"] == report["b"]
     with RunReader(out) as log:

@@ -135,7 +135,7 @@ def test_speedup_shortens_by_R_until_sp6_drops_then_backs_off_to_the_last_good_d
     assert np.all(np.abs(sp6[:-1] - 1) < 0.05)  # near 1 while unsaturated
     assert summaries[-1]["verdict"] == "saturated" and sp6[-1].min() < 0.95
     result = proc.result()
-    assert result["verdict"] == "ok" and result["chosen_duration"] == durations[-2]
+    assert result["verdict"] == "saturation-found" and result["chosen_duration"] == durations[-2]
     assert durations[-1] < SATURATES_AT_S <= result["chosen_duration"] + 0.1
     assert result["durations"] == durations and result["sp6"] == sp6.tolist()
     span = MOTION.segment("rise")
@@ -158,7 +158,7 @@ def test_speedup_then_learn_tunes_at_the_chosen_duration():
     assert all(p == "speedup" for p in phases[:first_learn])
     assert {s["duration_s"] for s in summaries[first_learn:]} == {proc.chosen_duration}
     result = proc.result()
-    assert result["learn"]["verdict"] == "ok" and result["cycles_to_tune"] is not None
+    assert result["learn"]["verdict"] == "tuned" and result["cycles_to_tune"] is not None
     assert max(result["final_peak_error"]) < max(summaries[first_learn]["peak_error"])
 
 
@@ -176,7 +176,7 @@ def test_speedup_never_plans_a_table_beyond_the_rigs_velocity_limits():
 def test_speedup_reports_saturation_on_the_first_cycle():
     proc = Speedup(MOTION.time_scaled("rise", 0.3), SpeedupSettings())
     drive(proc, flow_limited)
-    assert proc.result()["verdict"] == "saturated-at-start" and proc.result()["chosen_duration"] is None
+    assert proc.result()["verdict"] == "not-found" and proc.result()["chosen_duration"] is None
 
 
 @pytest.mark.parametrize("settings, match", [

@@ -21,8 +21,9 @@ def test_speedup_from_3_s_lands_in_vernons_band_then_learn_cuts_the_errors(tmp_p
                  "--out", str(log), "--save-table", str(table), "--json"])
     out, err = capsys.readouterr()
     result = json.loads(out)
-    assert code == (0 if result["verdict"] == "ok" else 1), err
-    assert result["verdict"] in ("ok", "not-converged")  # the learning phase ran to its cap or tuned
+    assert code == (0 if result["verdict"] == "tuned" else 1), err
+    # the learning phase tuned, ran to its cap, or stopped improving above a bound
+    assert result["verdict"] in ("tuned", "not-converged", "converged-above-bounds")
 
     durations, sp6 = result["durations"], np.array(result["sp6"])
     assert durations[0] == 3.0 and all(b < a for a, b in zip(durations, durations[1:]))

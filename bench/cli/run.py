@@ -1,8 +1,11 @@
 """`bench run PROCEDURE …`: run a procedure headless, one MCAP log per run.
 
-Progress goes to stderr, one line per cycle; with ``--json`` one JSON object goes to stdout
-at the end. Exit code 0 only when the run's verdict is ``ok``; 1 when it ran but did not
-succeed (fault, stop, limit); 2 for bad input; 130 when interrupted (the log is finished).
+Progress goes to stderr, one line per cycle. At the end a short result block goes to stdout
+(the key figures with units, the verdict and its reason), or with ``--json`` one JSON object
+with the same figures and ``verdict_reason``. Exit code 0 only when the verdict is one of
+the procedure's success words (``bench run NAME --help`` lists them); 1 when it ran but did
+not succeed (a failing verdict, fault, stop, limit); 2 for bad input; 130 when interrupted
+(the log is finished).
 """
 
 from __future__ import annotations
@@ -16,7 +19,7 @@ from typing import Any
 
 from bench.cli.options import add_settings, settings_values
 from bench.procedures import specs
-from bench.procedures.spec import ProcedureSpec, fields_of
+from bench.procedures.spec import ProcedureSpec, fields_of, format_value
 from bench.runner import RunState
 from bench.start import RunSettings, check_run_settings, open_run_rig, run_settings, start_run
 
@@ -36,7 +39,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                          formatter_class=argparse.RawDescriptionHelpFormatter)
     procs = run.add_subparsers(dest="procedure", metavar="PROCEDURE", required=True)
     for spec in specs():
-        p = procs.add_parser(spec.name, help=spec.help, description=spec.help)
+        p = procs.add_parser(spec.name, help=spec.help, description=spec.help, epilog=spec.verdict_help(),
+                             formatter_class=argparse.RawDescriptionHelpFormatter)
         add_settings(p, spec.fields())
         add_common(p, spec)
         p.set_defaults(func=lambda args, spec=spec: execute(args, spec))
@@ -47,7 +51,10 @@ def _progress(state: RunState, summary: dict[str, Any]) -> None:
     for key in ("datum", "duration_s", "sp6"):
         if key in summary:
             fields.append(f"{key} {summary[key]}")
-    if "peak_error" in summary:
+    if "peak_error_whole_cycle" in summary:  # learn: say which rows each peak covers
+        fields.append(f"peak error tuned window {summary['peak_error_tuned_window']} "
+                      f"whole cycle {summary['peak_error_whole_cycle']}")
+    elif "peak_error" in summary:
         fields.append(f"peak error {summary['peak_error']}")
     print("  ".join(fields), file=sys.stderr, flush=True)
 
@@ -73,11 +80,38 @@ def execute(args: argparse.Namespace, spec: ProcedureSpec) -> int:
         print(f"warning: fault not armed: {missed}", file=sys.stderr)
     if args.json:
         print(json.dumps(report))
-    elif not args.quiet:
-        print(f"{report['verdict']}: {report['cycles']} cycles, {report['ticks']} ticks, log {handle.out}",
-              file=sys.stderr)
+    else:
+        print(result_block(spec, report))
     if "reason" in report:  # a run that failed says why, however quiet
         print(f"{report['verdict']}: {report['reason']}", file=sys.stderr)
     if handle.interrupted:
         return 130
-    return 0 if report["verdict"] == "ok" else 1
+    return 0 if report["verdict"] in spec.success_words else 1
+
+
+def result_block(spec: ProcedureSpec, report: dict[str, Any]) -> str:
+    """The human-readable end of a run: its key figures with units, the verdict and why."""
+    lines = [f"{spec.name} on {report['rig']}: {report['cycles']} cycles, {report['ticks']} ticks, "
+             f"log {report['log']}"]
+    for figure in spec.figures:
+        value = report.get(figure.key)
+        if value is None:
+            continue
+        shown = value if isinstance(value, str) else _figure_text(value)
+        lines.append(f"  {figure.label}: {shown}{' ' + figure.unit if figure.unit else ''}")
+    for line in report.get("advice") or ():
+        lines.append(f"  advice: {line}")
+    why = report.get("verdict_reason") or report.get("reason")
+    lines.append(f"verdict: {report['verdict']}" + (f" — {why}" if why else ""))
+    return "\n".join(lines)
+
+
+def _figure_text(value: Any) -> str:
+    """A figure as it reads: numbers to 4 significant digits, lists as ``[a, b]``."""
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(_figure_text(v) for v in value) + "]"
+    if isinstance(value, float):
+        return f"{value:.4g}"
+    if isinstance(value, dict):
+        return ", ".join(f"{k} {_figure_text(v)}" for k, v in value.items())
+    return format_value(value)

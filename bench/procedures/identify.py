@@ -32,7 +32,7 @@ from bench.control import (ArxIdentification, PrbsTest, arx_simulate, identify_a
 from bench.control.identification import CRITERIA
 from bench.procedures.base import Attachment, CycleData, CyclePlan
 from bench.procedures.inputs import LoopOptions, hold_codes, loop_axis
-from bench.procedures.spec import ProcedureSpec, SettingError, number, setting, whole, whole_list
+from bench.procedures.spec import Figure, ProcedureSpec, SettingError, Verdict, number, setting, whole, whole_list
 from drivers.errors import BadValue
 from drivers.profile import AdcChannel, DacChannel
 
@@ -79,6 +79,8 @@ class IdentifySettings:
         fractional_clock: play a clock that is not an integer fraction of the sample rate
             (each bit then lasts a varying number of samples), to show why it is refused.
         saturation: ``(ADC channel, limit)`` monitored for actuator saturation, or None.
+        max_saturated_pct: share of a record's samples at the monitor's limit above which the
+            test is ``saturated`` (%): the loop was then not the linear one the model describes.
     """
 
     register: int = 9
@@ -99,6 +101,7 @@ class IdentifySettings:
     min_fit_pct: float = 60.0
     fractional_clock: bool = False
     saturation: tuple[str, float] | None = None
+    max_saturated_pct: float = 5.0
 
     def __post_init__(self) -> None:
         _whole("PRBS periods", self.periods)
@@ -297,12 +300,36 @@ class Identify:
         return self._outcome is not None
 
     def result(self) -> dict[str, Any]:
-        """The model and its figures; ``ok`` when the cross-validation fit reaches ``min_fit_pct``."""
+        """The model, its figures and the verdict with its reason (see `VERDICTS`, checked in that order)."""
         if self._outcome is None:
             return {"verdict": "incomplete", "records": len(self._records)}
-        fit = self._outcome.figures["fit_pct"]
-        verdict = "ok" if fit is not None and fit >= self.settings.min_fit_pct else "poor-fit"
-        return {"verdict": verdict, **self._outcome.figures}
+        verdict, reason = self._judge(self._outcome.figures)
+        saturated = [f.get("monitor_at_limit_pct") for f in
+                     (self._outcome.figures.get(f"saturation_{r}") for r in ("estimation", "validation")) if f]
+        return {"verdict": verdict, "verdict_reason": reason, **self._outcome.figures,
+                "saturated_pct": max(saturated) if saturated else None,
+                "max_saturated_pct": self.settings.max_saturated_pct, "min_fit_pct": self.settings.min_fit_pct}
+
+    def _judge(self, figures: dict[str, Any]) -> tuple[str, str]:
+        """The verdict word and why: saturation first (the data are not of the linear loop), then
+        the clock (the test itself is unsuited), then the fit."""
+        s = self.settings
+        for record in ("estimation", "validation"):
+            monitor = figures.get(f"saturation_{record}")
+            if monitor and monitor["monitor_at_limit_pct"] > s.max_saturated_pct:
+                return "saturated", (f"{monitor['monitor']} at its limit in {monitor['monitor_at_limit_pct']:g} % of "
+                                     f"the {record} samples (over {s.max_saturated_pct:g} %): lower the amplitude")
+        if s.fractional_clock:
+            return "clock-mismatch", (f"the {s.clock_hz:g} Hz clock is not an integer fraction of the "
+                                      f"{self.sample_hz:g} Hz sample rate ({self.hold:.3g} samples per bit)")
+        clock = figures["clock"]
+        if clock["verdict"] != "suitable":
+            return "clock-mismatch", clock["reason"]
+        fit = figures["fit_pct"]
+        if fit is None or fit < s.min_fit_pct:
+            return "poor-fit", (f"validation fit {'none' if fit is None else f'{fit:.1f}'} % is below "
+                                f"{s.min_fit_pct:g} %")
+        return "ok", f"validation fit {fit:.1f} % ≥ {s.min_fit_pct:g} %, clock suitable, not saturated"
 
     def output(self) -> Attachment | None:
         """The model as ``model.json`` (None before there is one)."""
@@ -470,6 +497,9 @@ class IdentifyOptions(LoopOptions):
                                group=_MODEL)
     min_fit: float = setting(_DEFAULTS.min_fit_pct, "cross-validation fit below which the verdict is poor-fit",
                              unit="%", group=_MODEL)
+    max_saturated: float = setting(_DEFAULTS.max_saturated_pct, "share of a record's samples with the monitor at "
+                                   "its limit above which the verdict is saturated", unit="%", min=0, max=100,
+                                   group=_PRBS)
 
 
 def build(options: IdentifyOptions, run: RunSettings, rig: RigSession) -> Identify:
@@ -493,9 +523,23 @@ def build(options: IdentifyOptions, run: RunSettings, rig: RigSession) -> Identi
         nk_values=tuple(options.nk), nb_values=None if options.nb is None else tuple(options.nb),
         criterion=options.criterion, select=options.select, fit_margin=options.fit_margin, max_hz=options.max_hz,
         lags=options.lags, min_fit_pct=options.min_fit, fractional_clock=options.fractional_clock,
-        saturation=monitor)
+        saturation=monitor, max_saturated_pct=options.max_saturated)
     return Identify(settings, dac, feedback, sample_hz, scanned, hold_codes(rig), index)
 
 
+VERDICTS = (
+    Verdict("ok", True, "validation fit ≥ --min-fit, the clock judged suitable from the correlation, and the "
+            "monitor at its limit in no more than --max-saturated of either record's samples"),
+    Verdict("saturated", False, "the monitor (the valve current) at its limit in more than --max-saturated of a "
+            "record's samples: the data are not of the linear loop"),
+    Verdict("clock-mismatch", False, "the clock does not divide the sample rate (--fractional-clock), or the "
+            "correlation judges it too slow or too fast for the loop (result 'clock')"),
+    Verdict("poor-fit", False, "validation (cross-validation) fit below --min-fit"),
+)
+
 SPEC = ProcedureSpec("identify", "PRBS test and ARX identification of a rig loop", "Groves ch. 3",
-                     IdentifyOptions, build, plays_motion=False, saves="save_model")
+                     IdentifyOptions, build, plays_motion=False, saves="save_model", verdicts=VERDICTS,
+                     figures=(Figure("order", "ARX order [na, nb, nk]"), Figure("fit_pct", "validation fit", "%"),
+                              Figure("fit_pct_estimation", "estimation fit", "%"), Figure("dc_gain", "DC gain"),
+                              Figure("saturated_pct", "monitor at its limit (worst record)", "% of samples"),
+                              Figure("amplitude", "PRBS amplitude"), Figure("clock_hz", "PRBS clock", "Hz")))

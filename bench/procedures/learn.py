@@ -29,7 +29,7 @@ from bench.procedures.learning import (
     segment_errors,
 )
 from bench.procedures.inputs import load_sampled_motion, motion_attachment, motion_facts
-from bench.procedures.spec import ProcedureSpec, numbers, path, setting, text_value
+from bench.procedures.spec import Figure, ProcedureSpec, Verdict, numbers, path, setting, text_value
 from bench.procedures.tablefile import TableOutput, parse_table
 from bench.procedures.window import DEFAULT_DECAY, DEFAULT_POINTS, window_table
 from drivers.errors import BadValue, BenchError
@@ -147,6 +147,9 @@ class Learn:
         self.best_peak: np.ndarray | None = None
         self.peak_history: list[list[float]] = []
         self.cycles_to_tune: int | None = None
+        self.passes = 1
+        """Passes of the datums through the segments (a new one re-checks the samples behind them)."""
+        self._pass_score = np.inf
         self.verdict = "running"
         self.last: dict[str, Any] = {}
         self.last_trace: dict[str, Any] = {}
@@ -165,7 +168,9 @@ class Learn:
         error = self.reference - np.asarray(data.response, dtype=np.int64)
         self._check_envelope(error, data.cycle)
         peak, mean = segment_errors(error, self.spans)
-        summary: dict[str, Any] = {"peak_error": peak, "mean_error": mean}
+        whole = np.abs(error).max(axis=0).round(3).tolist()
+        summary: dict[str, Any] = {"peak_error": peak, "mean_error": mean, "peak_error_tuned_window": peak,
+                                   "peak_error_whole_cycle": whole}
         change = np.zeros_like(self.command)
         if self.bounds is None:
             self._repeats.append(np.asarray(data.response, dtype=np.int64))
@@ -177,7 +182,7 @@ class Learn:
             self.bounds = repeatability_bounds(np.stack(self._repeats)[:, rows], self.settings.bound_sigma)
             summary["bounds"] = self.bounds.tolist()
         fields, change = self._learn(error, np.asarray(peak))
-        summary.update(fields)
+        summary.update(fields, **{"pass": self.passes})
         self._keep_trace(data.command, data.response, error, change)
         self.last = summary
         return dict(summary)
@@ -188,18 +193,38 @@ class Learn:
         return self.verdict != "running"
 
     def result(self) -> dict[str, Any]:
-        """Verdict, cycles to tune (None unless tuned), final per-axis errors, bounds used.
+        """Verdict and its reason, cycles to tune (None unless tuned), final per-axis errors, bounds.
 
         ``cycles_to_tune`` counts the updates made before the cycle found fully tuned (0: the
         untuned command was already inside the bounds); ``cycles_to_converge`` is the same
-        figure under the name SPEC §7.1 uses.
+        figure under the name SPEC §7.1 uses. ``final_peak_error`` is the final cycle's peak
+        over the tuned window (every row of the tuned segments), ``final_peak_error_tuned_window``
+        the same under a name that says so, ``final_peak_error_whole_cycle`` over every row.
         """
         verdict = self.verdict if self.done else "incomplete"
-        return {"verdict": verdict, "cycles_to_tune": self.cycles_to_tune,
-                "cycles_to_converge": self.cycles_to_tune,
-                "final_peak_error": self.last.get("peak_error"), "final_mean_error": self.last.get("mean_error"),
+        return {"verdict": verdict, "verdict_reason": self._reason(verdict),
+                "cycles_to_tune": self.cycles_to_tune, "cycles_to_converge": self.cycles_to_tune,
+                "final_peak_error": self.last.get("peak_error"),
+                "final_peak_error_tuned_window": self.last.get("peak_error_tuned_window"),
+                "final_peak_error_whole_cycle": self.last.get("peak_error_whole_cycle"),
+                "final_mean_error": self.last.get("mean_error"),
                 "bounds": None if self.bounds is None else self.bounds.tolist(),
-                "peak_error_per_cycle": self.peak_history, "updates": self.updates}
+                "peak_error_per_cycle": self.peak_history, "updates": self.updates, "passes": self.passes}
+
+    def _reason(self, verdict: str) -> str:
+        """Why the verdict, in figures."""
+        peak, bounds = self.last.get("peak_error"), None if self.bounds is None else self.bounds.tolist()
+        if verdict == "tuned":
+            return f"final peak {peak} within bounds {bounds} on every axis over the tuned window"
+        if verdict == "converged-above-bounds":
+            return (f"learning ended (datums at every segment end, {self.passes} passes) with the final peak "
+                    f"{peak} above bounds {bounds} over the tuned window")
+        if verdict == "not-converged":
+            return f"{self.updates} learning cycles used, final peak {peak} against bounds {bounds}"
+        if verdict == "diverged":
+            return (f"peak {peak} grew beyond {self.settings.divergence:g} × the best {self.best_peak.tolist()} "
+                    f"+ bounds {bounds}; the best table is kept")
+        return ""
 
     def trace(self) -> dict[str, Any]:
         """The last cycle's axis-major command, response, error and change tables (codes)."""
@@ -223,11 +248,22 @@ class Learn:
         """The tuned table as CSV (with ``table_output``; None without)."""
         if self.table_output is None:
             return None
-        return self.table_output.render(self.tuned_table, self.result()["verdict"])
+        result = self.result()
+        return self.table_output.render(self.tuned_table, result["verdict"], {
+            key: result[key] for key in ("final_peak_error_tuned_window", "final_peak_error_whole_cycle", "bounds")})
 
     # --- internals ---------------------------------------------------------------------------
     def _learn(self, error: np.ndarray, peak: np.ndarray) -> tuple[dict[str, Any], np.ndarray]:
-        """One learning step: summary fields and the change made to the command."""
+        """One learning step: summary fields and the change made to the command.
+
+        ``peak`` is over the whole tuned window (every row of the segments, those behind the
+        datum included). The cycle is `tuned` when that is within the bounds on every axis
+        (the datum, found on the lead error, may then still sit short of a segment's end for
+        rows after it). When every datum has reached its segment's end but the window is not
+        within the bounds, the samples behind the datums are learnt again: a new pass starts at the first one out
+        of bounds, as long as each pass lowers the worst peak/bound ratio; a pass that does
+        not ends the run as `converged-above-bounds`.
+        """
         self.best_peak = peak if self.best_peak is None else np.minimum(self.best_peak, peak)
         self.peak_history.append(peak.tolist())
         score = float(np.max(peak / np.maximum(self.bounds, 1)))
@@ -237,25 +273,39 @@ class Learn:
         if np.any(peak > self.settings.divergence * self.best_peak + self.bounds):
             self.verdict = "diverged"
             return {"datum": self._datum_field(), "verdict": "diverged"}, change
+        if np.all(peak <= self.bounds):
+            self.verdict, self.cycles_to_tune = "tuned", self.updates
+            return {"datum": self._datum_field(), "tuned": True, "verdict": "tuned"}, change
         led = lead_error(error, self.lead)
-        for k, (start, stop) in enumerate(self.spans):
-            previous = self.datums[k]
-            datum = next_datum(led, self.bounds, start, stop, previous, self._tries[k], self.max_cycles_per_datum)
-            self._tries[k] = self._tries[k] + 1 if datum == previous else 1
-            self.datums[k] = datum
-            change += learning_change(led, start, stop, datum, self.gain, self.table, self.settings.filter_pole)
-        tuned = all(d == stop for d, (_, stop) in zip(self.datums, self.spans))
-        summary: dict[str, Any] = {"datum": self._datum_field(), "tuned": tuned}
-        if tuned:
-            self.verdict, self.cycles_to_tune = "ok", self.updates
-            summary["verdict"] = "tuned"
-        elif self.updates >= self.max_cycles:
+        change = self._datums_and_change(led)
+        if all(d == stop for d, (_, stop) in zip(self.datums, self.spans)):
+            # The rule has reached every segment's end with the window above a bound.
+            if score >= self._pass_score:
+                self.verdict = "converged-above-bounds"
+                return {"datum": self._datum_field(), "tuned": False, "verdict": "converged-above-bounds"}, change
+            # Above a bound behind the datums: a new pass from the first sample out of bounds.
+            self._pass_score, self.passes = score, self.passes + 1
+            self.datums, self._tries = [None] * len(self.spans), [0] * len(self.spans)
+            change = self._datums_and_change(led)
+        summary: dict[str, Any] = {"datum": self._datum_field(), "tuned": False}
+        if self.updates >= self.max_cycles:
             self.verdict = "not-converged"
             summary["verdict"] = "not-converged"
         else:
             self.command = self.command + change
             self.updates += 1
         return summary, change
+
+    def _datums_and_change(self, led: np.ndarray) -> np.ndarray:
+        """This cycle's datum of every segment (updating the tries) and the change they make."""
+        change = np.zeros_like(self.command)
+        for k, (start, stop) in enumerate(self.spans):
+            previous = self.datums[k]
+            datum = next_datum(led, self.bounds, start, stop, previous, self._tries[k], self.max_cycles_per_datum)
+            self._tries[k] = self._tries[k] + 1 if datum == previous else 1
+            self.datums[k] = datum
+            change += learning_change(led, start, stop, datum, self.gain, self.table, self.settings.filter_pole)
+        return change
 
     def _datum_field(self) -> int:
         """The datum still being tuned furthest back (the last segment's end when all are tuned)."""
@@ -365,5 +415,23 @@ def build(options: LearnOptions, run: RunSettings, rig: RigSession) -> Learn:
     return proc
 
 
+VERDICTS = (
+    Verdict("tuned", True, "in the final cycle every axis's peak |error| over the whole tuned window (every row "
+            "of the tuned segments, behind the datum too) is within its bound"),
+    Verdict("converged-above-bounds", False, "the datums reached every segment's end and a re-check pass from "
+            "the first sample out of bounds did not lower the worst peak/bound ratio: learning has stopped "
+            "improving with an axis above its bound"),
+    Verdict("not-converged", False, "the learning cycles (--learn-cycles) were used up with an axis above its bound"),
+    Verdict("diverged", False, "a cycle's peak error exceeded --divergence × the best peak so far + the bound on "
+            "an axis; the best table is kept"),
+)
+"""Learn's verdicts (shared by ``speedup --learn``, whose learning phase ends with one of them)."""
+
+FIGURES = (Figure("final_peak_error_tuned_window", "final peak |error|, tuned window", "codes"),
+           Figure("final_peak_error_whole_cycle", "final peak |error|, whole cycle", "codes"),
+           Figure("final_mean_error", "final mean |error|, tuned window", "codes"),
+           Figure("bounds", "bounds", "codes"), Figure("cycles_to_tune", "cycles to tune"),
+           Figure("updates", "learning updates"))
+
 SPEC = ProcedureSpec("learn", "self-learning tuning of the command for tracking accuracy", "Vernon ch. 6",
-                     LearnOptions, build, saves="save_table")
+                     LearnOptions, build, saves="save_table", verdicts=VERDICTS, figures=FIGURES)

@@ -24,12 +24,13 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from bench.control.loop_check import oscillation_figures
 from bench.control.mracs import Mracs, MracsSettings, second_order_plant
 from bench.motion.motion import SampledMotion
 from bench.motion.tuned import invert_discrete, tuned_samples, zoh_second_order
 from bench.procedures.base import CycleData, CyclePlan
 from bench.procedures.inputs import feedback_index, load_sampled_motion, per_axis
-from bench.procedures.spec import ProcedureSpec, numbers, setting
+from bench.procedures.spec import Figure, ProcedureSpec, Verdict, numbers, setting
 from drivers.errors import BadValue
 from drivers.scan import Scan
 
@@ -137,7 +138,10 @@ class MracsRun:
         motion = error[d:]
         tuned, untuned = self._masks()
         self.completed += 1
+        oscillation = oscillation_figures(response[d:] - self._model[d:n], data.interval_s,
+                                          math.sqrt(self.controller.settings.a2) / (2 * math.pi))
         self.last = {
+            **oscillation,
             "peak_error": np.round(np.abs(motion).max(axis=0), 1).tolist(),
             "mean_error": np.round(np.abs(motion).mean(axis=0), 3).tolist(),
             "tuned_peak_error": _peak(motion, tuned),
@@ -181,9 +185,37 @@ class MracsRun:
         return self.completed >= self.run.cycles
 
     def result(self) -> dict[str, Any]:
-        """The last cycle's errors and the sample interval; ``ok`` once every cycle ran."""
-        return {"verdict": "ok" if self.done else "incomplete", "tuning": self.run.tuning,
-                "controller": self.run.controller, **self.last}
+        """The last cycle's errors and the sample interval; the verdict (see `VERDICTS`) and why."""
+        out = {"tuning": self.run.tuning, "controller": self.run.controller, **self.last}
+        if not self.done:
+            return {"verdict": "incomplete", **out}
+        hf, growth = self.last["oscillation_rms"], self.last["error_growth"]
+        limit = OSCILLATION_RMS_LIMIT
+        wild = [j for j, (h, g, p) in enumerate(zip(hf, growth, self.last["late_peak_from_model"]))
+                if h > limit or (g > GROWTH_LIMIT and p > GROWTH_FLOOR)]
+        if wild:
+            return {"verdict": "unstable", "verdict_reason": "; ".join(
+                f"axis {j}: {hf[j]:.1f} codes RMS from the model above {self.last['oscillation_above_hz']:.2f} Hz "
+                f"(limit {limit:g}), error from the model grew {growth[j]:.1f}× over the motion" for j in wild), **out}
+        tuned, untuned = self.last["tuned_peak_error"], self.last["untuned_peak_error"]
+        if tuned is None or untuned is None:
+            return {"verdict": "not-improved", "verdict_reason": "the motion has no tuned segment and moving untuned "
+                    "one to compare", **out}
+        worse = [j for j, (t, u) in enumerate(zip(tuned, untuned)) if t >= u]
+        if worse:
+            return {"verdict": "not-improved", "verdict_reason": f"tuned peak {tuned} not below the untuned "
+                    f"{untuned} on axis {worse}", **out}
+        return {"verdict": "improved", "verdict_reason": f"tuned peak {tuned} below the untuned {untuned} on every "
+                "axis, no oscillation", **out}
+
+
+OSCILLATION_RMS_LIMIT = 10.0
+"""Codes RMS of the response's distance from the model above twice the model's natural frequency
+beyond which the loop oscillates: 0.6–2.1 on the robot at 15 ms, 27 on the vertical at 25 ms
+(docs/mracs.md, seed 0)."""
+GROWTH_LIMIT, GROWTH_FLOOR = 2.0, 100.0
+"""The distance from the model growing more than this factor from the first third of the motion
+to the last, to a peak above the floor (codes), is a divergence."""
 
 
 def _peak(error: np.ndarray, mask: np.ndarray) -> list[float] | None:
@@ -244,5 +276,22 @@ def build(options: MracsOptions, run: RunSettings, rig: RigSession) -> MracsRun:
                     feedback_index(rig), [(dac.min_code, dac.max_code) for dac, _ in rig.profile.axes])
 
 
+VERDICTS = (
+    Verdict("improved", True, "no oscillation, and on every axis the tuned segments' peak |error| is below the "
+            "untuned moving segments' under the same controller (Vernon ch. 7.4's comparison)"),
+    Verdict("not-improved", False, "no oscillation, but a tuned segment's peak is not below the untuned ones' on "
+            "an axis (or the motion has not both to compare)"),
+    Verdict("unstable", False, f"the response's distance from the model has more than {OSCILLATION_RMS_LIMIT:g} "
+            "codes RMS above twice the model's natural frequency, or its peak grows more than "
+            f"{GROWTH_LIMIT:g}× from the motion's first third to its last, to over {GROWTH_FLOOR:g} codes"),
+)
+
 SPEC = ProcedureSpec("mracs", "model-reference adaptive control with model-based tuned commands", "Vernon ch. 7",
-                     MracsOptions, build, run_defaults={"interval": _CONTROL.interval_s})
+                     MracsOptions, build, run_defaults={"interval": _CONTROL.interval_s}, verdicts=VERDICTS,
+                     figures=(Figure("tuned_peak_error", "peak |error|, tuned segments", "codes"),
+                              Figure("untuned_peak_error", "peak |error|, untuned moves", "codes"),
+                              Figure("model_peak_error", "peak |response − model|", "codes"),
+                              Figure("oscillation_rms", "response − model above 2× the model's frequency, RMS",
+                                     "codes"),
+                              Figure("error_growth", "growth of |response − model|, first to last third"),
+                              Figure("sample_interval", "interval", "s")))

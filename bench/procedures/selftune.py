@@ -36,10 +36,12 @@ import numpy as np
 import scipy.signal
 
 from bench.control import SelfTuner, SelfTunerConfig, Tick, desired_poles, reference_waveform, step_figures
-from bench.procedures.base import Attachment, CycleData, CyclePlan
+from bench.control.loop_check import (Tolerance, design_loop, measure_loop, natural_frequency_and_damping,
+                                      off_design)
 from bench.control.references import Reference
+from bench.procedures.base import Attachment, CycleData, CyclePlan
 from bench.procedures.inputs import LoopOptions, hold_codes, loop_axis
-from bench.procedures.spec import ProcedureSpec, number, setting
+from bench.procedures.spec import Figure, ProcedureSpec, Verdict, number, setting
 from drivers.errors import BadValue
 from drivers.profile import AdcChannel, DacChannel
 from drivers.scan import Scan
@@ -157,6 +159,8 @@ class Selftune:
         # code (2.4 µm on the mill) of error in every u is input noise the estimator cannot see.
         self.tuner = SelfTuner(replace(s.tuner, u_min=u_min, u_max=u_max), actuator=self._applied)
         self.design_poles = np.roots(np.r_[1.0, desired_poles(s.tuner.wn, s.tuner.zeta, self.fs)])
+        self.tolerance = Tolerance()
+        """How far the measured loop may be from the design and be ``on-design``."""
         self._hold = np.asarray(hold_codes, dtype=np.int64)
         self.k = 0
         """Ticks run so far."""
@@ -238,12 +242,24 @@ class Selftune:
         return self.k >= self.total_ticks
 
     def result(self) -> dict[str, Any]:
-        """Switch-on time, response figures, closed-loop poles and the model; ``ok`` once tuned."""
+        """Switch-on time, response figures, the measured loop beside its design, and the verdict.
+
+        ``closed_loop_poles`` are the estimated model's with the controller designed for it
+        (equal to the design by construction); ``measured`` is the real loop's, from r and y
+        alone (`bench.control.loop_check`), judged from ``measured_from_s`` — the first reference
+        step ``evaluate_after_s`` after switch-on (or the last restart), which skips the
+        switch-on transient as Groves did by judging the response only once the loop had
+        settled. ``on-design`` needs every figure of ``measured`` within ``tolerance`` of
+        ``designed``.
+        """
         tuner = self.tuner
         out: dict[str, Any] = {"ticks_run": self.k, "events": dict(self._events), "restarts_s": list(self.restarts),
-                               "restarts": self._restart_records(), "design_poles": _pairs(self.design_poles)}
+                               "restarts": self._restart_records(), "design_poles": _pairs(self.design_poles),
+                               "tolerance": self.tolerance.as_dict()}
         if tuner.switch_on_tick is None or tuner.controller is None:
-            return {"verdict": "not-tuned" if self.done else "incomplete", "switch_on_s": None,
+            verdict = "not-switched-on" if self.done else "incomplete"
+            return {"verdict": verdict, "verdict_reason": "the loop never switched on: no controller was designed"
+                    if self.done else "", "switch_on_s": None,
                     "overshoot_pct": None, f"steady_state_error_{self.feedback.unit}": None,
                     "closed_loop_poles": [], **out}
         poles = tuner.closed_loop_poles()
@@ -265,7 +281,53 @@ class Selftune:
             **self.figures(self._starts()[-1], self.k, detail=True),
             "segments": self._segments(),
         })
-        return {"verdict": "ok" if self.done else "incomplete", **out}
+        if not self.done:
+            return {"verdict": "incomplete", **out}
+        verdict, reason, check = self._judge_measured()
+        return {"verdict": verdict, "verdict_reason": reason, **out, **check}
+
+    def _judge_measured(self) -> tuple[str, str, dict[str, Any]]:
+        """The verdict on the real loop: its figures from r and y beside the design's."""
+        s, cfg = self.settings, self.tuner.config
+        edges = np.flatnonzero(np.diff(self.r[: self.k]) != 0) + 1
+        after = self._starts()[-1] + round(s.evaluate_after_s * self.fs)
+        later = edges[edges >= after]
+        if s.reference not in ("square", "step") or later.size == 0:
+            return "off-design", f"no reference step after {after / self.fs:g} s to measure the loop on", {}
+        start = int(later[0]) - 1  # the sample before the step: its level is the step's start
+        # The DAC moves in whole codes: a steady-state error within half a code of output is
+        # as close as the loop can get (4.9 µm a code on the mill, 24 % of its 20 µm step).
+        code = abs(float(self.dac.cal.to_value(1)) - float(self.dac.cal.to_value(0)))
+        tolerance = self.tolerance.with_floor(100.0 * 0.5 * code / (2.0 * abs(s.amplitude)) if s.amplitude else 0.0)
+        r, y = self.r[: self.k], self.y[: self.k]
+        period = round(self.fs / s.hz) if s.reference == "square" else None
+        try:
+            b, t = self.tuner.b, desired_poles(cfg.wn, cfg.zeta, self.fs)
+            measured = measure_loop(r, y, self.fs, start=start, nk=cfg.nk, period=period, b=b, guess=t)
+            designed = design_loop(r, cfg.wn, cfg.zeta, self.fs, start=start, nk=cfg.nk, period=period, b=b)
+        except BadValue as exc:
+            return "off-design", f"the loop could not be measured: {exc}", {}
+        check = {"measured_from_s": (start + 1) / self.fs, "averaged_over_periods": period is not None,
+                 "measured": measured.as_dict(),
+                 "designed": designed.as_dict(),
+                 "measured_overshoot_pct": measured.overshoot_pct, "design_overshoot_pct":
+                 designed.overshoot_pct, "measured_rise_time_s": measured.rise_time_s,
+                 "design_rise_time_s": designed.rise_time_s,
+                 "measured_settling_time_s": measured.settling_time_s,
+                 "measured_steady_state_error_pct": measured.steady_state_error_pct,
+                 "measured_closed_loop_poles": _pairs(measured.poles),
+                 "measured_wn_zeta": list(natural_frequency_and_damping(measured.poles, self.fs)),
+                 "design_wn_zeta": [cfg.wn, cfg.zeta], "tolerance": tolerance.as_dict()}
+        if np.any(np.abs(measured.poles) >= 1.0):
+            return "unstable", (f"measured closed-loop poles {np.round(measured.poles, 3).tolist()} on or outside "
+                                "the unit circle"), check
+        misses = off_design(measured, designed, tolerance, self.fs)
+        if misses:
+            return "off-design", "; ".join(misses), check
+        return "on-design", (f"measured overshoot {measured.overshoot_pct:.1f} %, "
+                             f"rise {1e3 * measured.rise_time_s:.1f} ms, "
+                             f"steady-state error {measured.steady_state_error_pct:.1f} % and poles within tolerance "
+                             "of the design"), check
 
     def output(self) -> Attachment | None:
         """The model as ``model.json`` (None before there is one)."""
@@ -460,5 +522,32 @@ def build(options: SelftuneOptions, run: RunSettings, rig: RigSession) -> Selftu
     return Selftune(settings, dac, feedback, column, sample_hz, hold_codes(rig), index)
 
 
+_TOLERANCE = Tolerance()
+VERDICTS = (
+    Verdict("on-design", True, "the real loop measured from the logged r and y, from the first reference step "
+            "--evaluate-after s after switch-on, matches the design (ωn, ζ at the sample rate): overshoot within "
+            f"{_TOLERANCE.overshoot_pct:g} points, 10–90 % rise time within {100 * _TOLERANCE.rise_time_rel:g} %, "
+            f"steady-state error ≤ {_TOLERANCE.steady_state_error_pct:g} % of the step or half a DAC code, and "
+            f"the closed-loop pole pair fitted to r → y (output error, the estimated B's zeros) at ωn within "
+            f"{100 * _TOLERANCE.wn_rel:g} % and ζ within {_TOLERANCE.zeta:g} of the design's"),
+    Verdict("off-design", False, "the loop switched on and is stable, but a measured figure is outside that "
+            "tolerance (or there is no step to measure it on)"),
+    Verdict("not-switched-on", False, "the tuner never switched the controller on"),
+    Verdict("unstable", False, "a fitted closed-loop pole on or outside the unit circle"),
+)
+
 SPEC = ProcedureSpec("selftune", "pole-placement self-tuning control of a rig loop", "Groves ch. 4",
-                     SelftuneOptions, build, plays_motion=False, saves="save_model")
+                     SelftuneOptions, build, plays_motion=False, saves="save_model", verdicts=VERDICTS,
+                     figures=(Figure("switch_on_s", "switched on at", "s"),
+                              Figure("measured_from_s", "measured from", "s"),
+                              Figure("measured_overshoot_pct", "overshoot, measured", "%"),
+                              Figure("design_overshoot_pct", "overshoot, design", "%"),
+                              Figure("measured_rise_time_s", "rise time 10–90 %, measured", "s"),
+                              Figure("design_rise_time_s", "rise time 10–90 %, design", "s"),
+                              Figure("measured_settling_time_s", "settling time (5 %), measured", "s"),
+                              Figure("measured_steady_state_error_pct", "steady-state error, measured",
+                                     "% of the step"),
+                              Figure("measured_closed_loop_poles", "closed-loop poles, measured (z)"),
+                              Figure("design_poles", "closed-loop poles, design (z)"),
+                              Figure("measured_wn_zeta", "ωn (rad/s), ζ of the loop, measured"),
+                              Figure("design_wn_zeta", "ωn (rad/s), ζ, design")))

@@ -12,7 +12,7 @@ with `SettingField.parse`, so a value means the same wherever it is typed.
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -259,6 +259,83 @@ def _parser_for(default: Any) -> Callable[[str], Any]:
     return text_value
 
 
+# --- verdicts -------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class Verdict:
+    """One word a procedure's result can say and what it means on the data (SPEC §14).
+
+    Attributes:
+        word: the verdict as it is printed and logged (``"tuned"``).
+        success: the run met its engineering goal: ``bench run`` exits 0 only for these.
+        criterion: the test on the measured data that gives this word, in a sentence.
+    """
+
+    word: str
+    success: bool
+    criterion: str
+
+
+@dataclass(frozen=True)
+class Figure:
+    """A key figure of a procedure's result, for the result block ``bench run`` prints.
+
+    Attributes:
+        key: its field in the result (and ``--json``).
+        label: what it is, in a few words (saying what it covers: ``"peak error, tuned window"``).
+        unit: its unit, or "".
+    """
+
+    key: str
+    label: str
+    unit: str = ""
+
+
+RUNNER_VERDICTS = (
+    Verdict("fault", False, "the rig or link failed, or too many cycles in a row were spoiled; "
+            "the run stopped at safe codes"),
+    Verdict("estop", False, "an emergency stop: DACs at safe codes, clock stopped"),
+    Verdict("stopped", False, "stopped by the operator at a cycle boundary"),
+    Verdict("interrupted", False, "Ctrl-C or SIGTERM; the log is finished"),
+    Verdict("cycle-limit", False, "the run's --max-cycles was reached before the procedure finished"),
+)
+"""The runner's own outcomes, the same for every procedure: the run did not reach a judgement."""
+
+FINISHED = (Verdict("ok", True, "the procedure ran to its end (it declares no criterion of its own)"),)
+"""The vocabulary of a procedure that declares none: it can only say it finished."""
+
+
+def verdict_table(verdicts: Sequence[Verdict]) -> str:
+    """The verdicts as a plain-text table (``--help``'s epilog, `docs/verdicts.md`'s rows)."""
+    width = max((len(v.word) for v in verdicts), default=0)
+    return "\n".join(f"  {v.word:<{width}}  {'pass' if v.success else 'fail'}  {v.criterion}" for v in verdicts)
+
+
+def _cell(text: str) -> str:
+    """Text in a Markdown table cell (its ``|`` escaped)."""
+    return text.replace("|", "\\|")
+
+
+def verdicts_markdown(specs: Sequence[ProcedureSpec]) -> str:
+    """`docs/verdicts.md`: every procedure's verdict table, then the runner's (tests/test_verdicts.py
+    checks the file against this, so the doc cannot drift from the specs)."""
+    def rows(verdicts: Sequence[Verdict]) -> list[str]:
+        return ["| word | result | criterion on the data |", "|---|---|---|",
+                *(f"| `{v.word}` | {'pass (exit 0)' if v.success else 'fail (exit 1)'} | {_cell(v.criterion)} |"
+                  for v in verdicts)]
+    out = ["# Verdicts", "",
+           "What each procedure's verdict word means on the measured data (SPEC §14). `bench run NAME --help`",
+           "prints the same table. Generated from each procedure's `SPEC.verdicts`",
+           "(`bench.procedures.spec.verdicts_markdown`); `tests/test_verdicts.py` checks this file against",
+           "it and runs every word on the rig.", ""]
+    for spec in specs:
+        out += [f"## {spec.name}", "", *rows(spec.verdicts), ""]
+    out += ["## any procedure: the runner's outcomes", "",
+            "A run that did not reach its procedure's judgement ends with one of these (130 for `interrupted`).",
+            "", *rows(RUNNER_VERDICTS), ""]
+    return "\n".join(out)
+
+
 # --- the spec -----------------------------------------------------------------------------------
 
 @dataclass(frozen=True)
@@ -277,8 +354,9 @@ class ProcedureSpec:
         run_defaults: its defaults of the common run settings (``{"interval": 0.015}``).
         saves: the name of its setting holding a path its output (`HasOutput`) is written to
             after every cycle, or None.
-        verdicts: each verdict word it can give → the criterion met on the data (None: not
-            stated yet).
+        verdicts: every verdict word its result can give, with its criterion (the runner's
+            own outcomes, `RUNNER_VERDICTS`, come on top); `FINISHED` when it declares none.
+        figures: the key figures of its result, printed after a run.
     """
 
     name: str
@@ -289,12 +367,23 @@ class ProcedureSpec:
     plays_motion: bool = True
     run_defaults: Mapping[str, Any] = dataclasses.field(default_factory=dict)
     saves: str | None = None
-    verdicts: Mapping[str, str] | None = None
+    verdicts: tuple[Verdict, ...] = FINISHED
+    figures: tuple[Figure, ...] = ()
 
     @property
     def help(self) -> str:
         """The summary with its source: the line ``bench run --help`` and the form show."""
         return f"{self.summary} ({self.source})" if self.source else self.summary
+
+    @property
+    def success_words(self) -> frozenset[str]:
+        """The verdict words that mean the run met its goal (exit code 0)."""
+        return frozenset(v.word for v in self.verdicts if v.success)
+
+    def verdict_help(self) -> str:
+        """The ``--help`` epilog: its verdicts with their criteria, then the runner's."""
+        return (f"verdicts of {self.name} (pass: exit 0; fail: exit 1):\n{verdict_table(self.verdicts)}\n"
+                f"outcomes of any run (exit 1; 130 when interrupted):\n{verdict_table(RUNNER_VERDICTS)}")
 
     def fields(self) -> list[SettingField]:
         """Its own settings, in declaration order."""

@@ -21,10 +21,11 @@ import numpy as np
 from bench.motion import SampledMotion, equal_demand_durations, feasibility, geometric_durations
 from bench.procedures.base import Attachment, CycleData, CyclePlan
 from bench.procedures.inputs import load_sampled_motion, motion_attachment, motion_facts
+from bench.procedures.learn import VERDICTS as LEARN_VERDICTS
 from bench.procedures.learn import Learn, LearningOptions, LearnSettings, TrackingEnvelopeExceeded
 from bench.procedures.learning import per_axis
 from bench.procedures.saturation import SaturationMonitor, velshapfac
-from bench.procedures.spec import ProcedureSpec, numbers, path, setting, text_value, whole
+from bench.procedures.spec import Figure, ProcedureSpec, Verdict, numbers, path, setting, text_value, whole
 from bench.procedures.tablefile import TableOutput
 from bench.procedures.velocity import DEFAULT_CUTOFF_HZ, estimate_velocity
 from drivers.errors import BadValue
@@ -171,13 +172,15 @@ class Speedup:
 
     def result(self) -> dict[str, Any]:
         """Chosen duration, every duration tried with its SP6, and the learner's result if any."""
-        out: dict[str, Any] = {"verdict": self.verdict if self.done else "incomplete",
+        verdict = self.verdict if self.done else "incomplete"
+        out: dict[str, Any] = {"verdict": verdict, "verdict_reason": self._reason(verdict),
                                "chosen_duration": self.chosen_duration, "stop_reason": self.stop_reason,
                                "durations": self.durations, "sp6": self.sp6}
         if self.learner is not None:
             learned = self.learner.result()
             out["learn"] = learned
-            out.update({k: learned[k] for k in ("cycles_to_tune", "final_peak_error", "final_mean_error")})
+            out.update({k: learned[k] for k in ("cycles_to_tune", "final_peak_error", "final_peak_error_tuned_window",
+                                                "final_peak_error_whole_cycle", "final_mean_error")})
         return out
 
     def trace(self) -> dict[str, Any]:
@@ -237,12 +240,27 @@ class Speedup:
     def _finish_search(self, reason: str) -> None:
         self.stop_reason = reason
         if self.accepted is None:
-            self.verdict = "saturated-at-start"
+            self.verdict = "not-found"
         elif self.settings.learn is not None:
             spans = [(span.start, span.stop) for span in self.accepted.segments if span.name == self.segment]
             self.learner = Learn(self.accepted.codes, spans, self.settings.learn)
         else:
-            self.verdict = "ok"
+            self.verdict = "saturation-found" if reason == "saturated" else "limit-reached"
+
+    def _reason(self, verdict: str) -> str:
+        """Why the verdict, in figures."""
+        chosen = self.chosen_duration
+        if verdict == "not-found":
+            return (f"SP6 below {self.settings.cutoff:g} at the first duration {self._T0:g} s: no duration "
+                    "free of saturation was found")
+        if verdict == "saturation-found":
+            return (f"saturation (SP6 < {self.settings.cutoff:g}) at {self.durations[-1]:g} s; the last duration "
+                    f"without it, {chosen:g} s, is chosen")
+        if verdict == "limit-reached":
+            return f"no saturation down to {chosen:g} s, where the search stopped: {self.stop_reason}"
+        if self.learner is not None:
+            return f"at {chosen:g} s, learning: {self.learner.result()['verdict_reason']}"
+        return ""
 
 
 __all__ = ["SCHEDULES", "Speedup", "SpeedupSettings", "velshapfac"]
@@ -292,5 +310,23 @@ def build(options: SpeedupOptions, run: RunSettings, rig: RigSession) -> Speedup
                    table_output=TableOutput(tuple(sampled.axes), motion_facts(motion, sampled, "speedup")))
 
 
+VERDICTS = (
+    Verdict("saturation-found", True, "SP6 fell below --cutoff on an axis at a shorter duration; the last "
+            "duration without saturation is chosen"),
+    Verdict("limit-reached", True, "no saturation down to a duration where the search stopped at a limit "
+            "(--min-duration, --speedup-cycles, the profile's feasibility); that duration is chosen"),
+    Verdict("not-found", False, "SP6 below --cutoff already at the motion's own duration: no duration free of "
+            "saturation"),
+    *LEARN_VERDICTS,
+)
+"""Speed-up's verdicts; with --learn the run ends with the learning phase's verdict (learn's words)."""
+
 SPEC = ProcedureSpec("speedup", "shorten a segment cycle by cycle until the actuators saturate", "Vernon ch. 8",
-                     SpeedupOptions, build, saves="save_table")
+                     SpeedupOptions, build, saves="save_table", verdicts=VERDICTS,
+                     figures=(Figure("chosen_duration", "chosen duration", "s"),
+                              Figure("stop_reason", "search stopped"),
+                              Figure("durations", "durations tried", "s"),
+                              Figure("final_peak_error_tuned_window", "learn: final peak |error|, tuned window",
+                                     "codes"),
+                              Figure("final_peak_error_whole_cycle", "learn: final peak |error|, whole cycle",
+                                     "codes")))

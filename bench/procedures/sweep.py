@@ -28,7 +28,7 @@ from bench.control.freqresp import (Z95, SinePoint, SineStep, TfFit, fit_transfe
 from bench.motion import poly_eval, solve_poly
 from bench.procedures.base import Attachment, CycleData, CyclePlan
 from bench.procedures.inputs import feedback_index, per_axis
-from bench.procedures.spec import ProcedureSpec, number, numbers, path, setting, text_value
+from bench.procedures.spec import Figure, ProcedureSpec, Verdict, number, numbers, path, setting, text_value
 from drivers.errors import BadValue
 
 if TYPE_CHECKING:
@@ -49,6 +49,8 @@ class SweepSettings:
         integrate_s, integrate_periods: integration window, the longer of the two.
         orders: fit orders (real poles, quadratic poles, real zeros, quadratic zeros).
         use_phase: fit phase as well as gain.
+        max_gain_error_db: peak |fitted − measured| gain (dB, over the points above noise) on
+            an axis above which the sweep's verdict is ``poor-fit``.
     """
 
     frequencies_hz: tuple[float, ...] = tuple(float(f) for f in np.geomspace(0.5, 30.0, 16))
@@ -59,6 +61,7 @@ class SweepSettings:
     integrate_periods: int = 5
     orders: tuple[int, int, int, int] = (1, 1, 0, 0)
     use_phase: bool = True
+    max_gain_error_db: float = 3.0
 
 
 class Sweep:
@@ -189,7 +192,16 @@ class Sweep:
                 entry.update(self._fit_record(j))
             axes[self.axis_names[j]] = entry
         fitted = [self.axis_names[j] for j in self.axes if j in self.fits]
-        return {"verdict": "ok" if self.done else "incomplete", "axes": axes,
+        worst = {a: axes[a]["peak_gain_error_db"] for a in fitted}
+        limit = self.settings.max_gain_error_db
+        if not self.done:
+            verdict, reason = "incomplete", ""
+        elif any(v > limit for v in worst.values()):
+            verdict, reason = "poor-fit", ", ".join(f"{a}: peak gain error {v:.2f} dB over {limit:g} dB"
+                                                     for a, v in worst.items() if v > limit)
+        else:
+            verdict, reason = "ok", f"peak gain error within {limit:g} dB on every axis swept"
+        return {"verdict": verdict, "verdict_reason": reason, "max_gain_error_db": limit, "axes": axes,
                 "factors": {a: axes[a]["factors"] for a in fitted},
                 "gain_error": {a: axes[a]["peak_gain_error_db"] for a in fitted},
                 "natural_frequency_hz": {a: axes[a]["natural_frequency_hz"] for a in fitted},
@@ -267,6 +279,8 @@ class SweepOptions:
     gain_only: bool = setting(False, "fit the gain data only (default: gain and phase)", group=_SINE)
     bode: Path | None = setting(None, "write the Bode plot (PNG) here at the end", parse=path, metavar="PATH",
                                 group=_SINE)
+    max_gain_error: float = setting(_DEFAULTS.max_gain_error_db, "peak |fit − data| gain error on an axis above "
+                                    "which the verdict is poor-fit", unit="dB", min=0, group=_SINE)
 
 
 def build(options: SweepOptions, run: RunSettings, rig: RigSession) -> Sweep:
@@ -281,7 +295,8 @@ def build(options: SweepOptions, run: RunSettings, rig: RigSession) -> Sweep:
     fmax = options.fmax if options.fmax is not None else min(30.0, 0.3 / rig.iface.interval_s)
     freqs = options.freqs if options.freqs is not None else np.geomspace(options.fmin, fmax, options.points).tolist()
     settings = SweepSettings(tuple(freqs), options.amplitude, options.settle, options.settle_periods,
-                             options.integrate, options.integrate_periods, orders, not options.gain_only)
+                             options.integrate, options.integrate_periods, orders, not options.gain_only,
+                             max_gain_error_db=options.max_gain_error)
     safe = [float(rig.profile.safe_codes[dac.index]) for dac, _ in rig.profile.axes]
     hold = per_axis(options.hold, len(names), "--hold") if options.hold else safe
     start = [float(rig.first_scan.codes[feedback_index(rig)[j]]) for j in range(len(names))]
@@ -290,5 +305,14 @@ def build(options: SweepOptions, run: RunSettings, rig: RigSession) -> Sweep:
                  [(dac.min_code, dac.max_code) for dac, _ in rig.profile.axes], settings)
 
 
+VERDICTS = (
+    Verdict("ok", True, "on every axis swept, the fit's peak |gain error| over the points above noise is within "
+            "--max-gain-error"),
+    Verdict("poor-fit", False, "an axis's fit misses its measured gain by more than --max-gain-error somewhere"),
+)
+
 SPEC = ProcedureSpec("sweep", "stepped-sine frequency response and factored transfer-function fit",
-                     "Vernon ch. 5.2", SweepOptions, build, plays_motion=False, saves="bode")
+                     "Vernon ch. 5.2", SweepOptions, build, plays_motion=False, saves="bode", verdicts=VERDICTS,
+                     figures=(Figure("natural_frequency_hz", "natural frequency", "Hz"),
+                              Figure("gain_error", "peak gain error of the fit", "dB"),
+                              Figure("max_gain_error_db", "allowed", "dB")))
