@@ -139,6 +139,11 @@ def replay_target(facts: dict[str, Any], table: np.ndarray, rig: RigSession) -> 
     """
     if "motion" not in facts:
         return TrackingTarget(table)
+    if "segments" not in facts:
+        # speedup's table is its motion re-timed cycle by cycle (and learnt on with --learn):
+        # the header names the motion, not the re-timed samples, so it is judged as sent.
+        return TrackingTarget(table, motion={"motion": facts["motion"], "params": facts.get("params") or {},
+                                             "judged": "against the table itself (a re-timed motion)"})
     params = facts.get("params") or {}
     motion = load_motion(str(facts["motion"]), dict(params))
     sampled = motion.sample(rig.iface.interval_s, rig.profile)
