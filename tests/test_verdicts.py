@@ -131,3 +131,10 @@ def test_the_result_block_shows_figures_units_verdict_and_reason(tmp_path, capsy
     assert code == 1
     assert "validation fit:" in out and "% of samples" in out and "advice:" in out
     assert out.strip().splitlines()[-1].startswith("verdict: saturated — SERVOI at its limit")
+
+
+def test_a_runner_outcome_carries_its_own_reason(tmp_path, capsys):
+    """The run stopped before learn could judge: the reason is the runner's, not an empty one."""
+    code, result, _ = run_cli(capsys, "learn", ["--rig", "demo", "--max-cycles", "2"], tmp_path)
+    assert code == 1 and result["verdict"] == "cycle-limit"
+    assert result["verdict_reason"] == next(v.criterion for v in RUNNER_VERDICTS if v.word == "cycle-limit")

@@ -19,7 +19,7 @@ from typing import Any
 
 from bench.cli.options import add_settings, settings_values
 from bench.procedures import specs
-from bench.procedures.spec import ProcedureSpec, fields_of, format_value
+from bench.procedures.spec import RUNNER_VERDICTS, ProcedureSpec, fields_of, format_value
 from bench.runner import RunState
 from bench.start import RunSettings, check_run_settings, open_run_rig, run_settings, start_run
 
@@ -76,6 +76,9 @@ def execute(args: argparse.Namespace, spec: ProcedureSpec) -> int:
         result = handle.run()
     report = {"procedure": spec.name, "rig": rig.profile.name, "transport": run.transport,
               "log": str(handle.out), **result}
+    outcome = next((v for v in RUNNER_VERDICTS if v.word == report["verdict"]), None)
+    if outcome is not None:  # the runner ended it: its reason, not the procedure's unfinished one
+        report["verdict_reason"] = report.get("reason") or outcome.criterion
     for missed in report.get("placed_not_armed", ()):
         print(f"warning: fault not armed: {missed}", file=sys.stderr)
     if args.json:
