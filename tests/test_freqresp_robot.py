@@ -18,7 +18,11 @@ def test_sweep_measures_each_robot_axis_natural_frequency():
         proc = Sweep(names, [0, 1, 2], HOLD, start, rig.iface.interval_s,
                      [(dac.min_code, dac.max_code) for dac, _ in rig.profile.axes], SETTINGS)
         result = Runner(rig, proc).run()
-    assert result["verdict"] == "ok"
+    # The factored fit (one real pole, one quadratic) follows swing and vertical within the
+    # sweep's 3 dB, but misses the horizontal's measured gain by 16 dB: the verdict says so.
+    gain_error = result["gain_error"]
+    assert gain_error["swing"] < 3 and gain_error["vertical"] < 3 and gain_error["horizontal"] > 3
+    assert result["verdict"] == "poor-fit" and result["verdict_reason"].startswith("horizontal")
     wn = result["natural_frequency_hz"]
     assert all(8.0 <= wn[a] <= 16.0 for a in names), wn  # R1: 8–16 Hz depending on configuration
     assert abs(wn["vertical"] - 13.0) < 1.5  # axis 2's own mode ~13 Hz
