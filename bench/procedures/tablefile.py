@@ -1,15 +1,18 @@
 """The tuned-table file: CSV text that `learn`/`speedup` save and `play --table` replays.
 
 One row per sample, one integer column per axis, comment lines (``#``) before the rows
-naming the axes and what produced the table. Plain text so it diffs, opens in a spreadsheet,
-and rides in the run log as an attachment unchanged. Formatting and parsing are pure;
-`read_table_file` reads and checks a file the user names (``--table``, ``--initial-table``)
-so that whatever is wrong with it is said before a run starts.
+naming the axes and what produced the table: the motion and its parameters, the segments
+tuned, the verdict and the final figures (``key: value``, values in JSON), so a replay can
+be judged against the motion the table was tuned for (`table_facts`). Plain text so it
+diffs, opens in a spreadsheet, and rides in the run log as an attachment unchanged.
+Formatting and parsing are pure; `read_table_file` reads and checks a file the user names
+(``--table``, ``--initial-table``) so that whatever is wrong with it is said before a run starts.
 """
 
 from __future__ import annotations
 
 import io
+import json
 import warnings
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -43,9 +46,9 @@ class TableOutput:
     axes: tuple[str, ...]
     about: Mapping[str, Any] = field(default_factory=dict)
 
-    def render(self, table: np.ndarray, verdict: str) -> Attachment:
-        """The table as ``tuned-table.csv``."""
-        text = format_table(table, self.axes, {**self.about, "verdict": verdict})
+    def render(self, table: np.ndarray, verdict: str, figures: Mapping[str, Any] | None = None) -> Attachment:
+        """The table as ``tuned-table.csv``, with the verdict and ``figures`` (the final errors) in its header."""
+        text = format_table(table, self.axes, {**self.about, "verdict": verdict, **(figures or {})})
         return Attachment("tuned-table.csv", text.encode(), MEDIA_TYPE)
 
 
@@ -61,7 +64,8 @@ def format_table(table: np.ndarray, axes: Sequence[str], about: Mapping[str, Any
     if table.ndim != 2 or table.shape[1] != len(axes):
         raise BadValue("table shape", table.shape, f"(n_samples, {len(axes)})")
     lines = ["hil-bench command table", f"axes: {','.join(axes)}",
-             *(f"{key}: {value}" for key, value in (about or {}).items())]
+             *(f"{key}: {value if isinstance(value, str) else json.dumps(value)}"
+               for key, value in (about or {}).items())]
     out = io.StringIO()
     np.savetxt(out, table.astype(np.int64), fmt="%d", delimiter=",", header="\n".join(lines))
     return out.getvalue()
@@ -139,3 +143,20 @@ def read_table_file(path: Path, option: str, profile: RigProfile) -> np.ndarray:
             raise BadValue(f"{where} row {row + 1} column {j + 1} (dac {dac.name})", int(table[row, j]),
                            f"{dac.min_code}..{dac.max_code}, the channel's limits")
     return table
+
+
+def table_facts(text: str) -> dict[str, Any]:
+    """The ``key: value`` header lines of :func:`format_table` text (values parsed as JSON where
+    they are JSON, else kept as text); {} for a table without them."""
+    facts: dict[str, Any] = {}
+    for line in text.splitlines():
+        if not line.startswith("#"):
+            break
+        key, sep, value = line[1:].strip().partition(": ")
+        if not sep or key == "axes":
+            continue
+        try:
+            facts[key] = json.loads(value)
+        except ValueError:
+            facts[key] = value
+    return facts
