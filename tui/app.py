@@ -27,7 +27,7 @@ from textual.screen import Screen
 from textual.widgets import Footer, Header, TabbedContent, TabPane
 from textual.worker import Worker, WorkerState, get_current_worker
 
-from bench.procedures import specs
+from bench.procedures import spec, specs
 from bench.procedures.spec import ProcedureSpec
 from bench.start import run_settings
 from drivers.errors import BadValue, BenchError
@@ -224,7 +224,8 @@ class BenchConsole(App):
             events.add_event({"kind": "result", "message": text})
             for missed in batch.result.get("placed_not_armed", ()):
                 events.add_event({"kind": "warning", "message": f"fault not armed: {missed}"})
-            self.notify(text, severity="information" if verdict == "ok" else "warning")
+            passed = verdict in spec(batch.result["procedure"]).success_words if "procedure" in batch.result else False
+            self.notify(text, severity="information" if passed else "warning")
 
     def _update_controls(self) -> None:
         detail = f"cycle {self.cycles_seen}" if self.link.busy else ""
