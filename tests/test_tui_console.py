@@ -262,13 +262,13 @@ def test_learn_from_its_tab_shows_cycle_rows_and_a_falling_error(tmp_path):
 
     seen = {}
     app = drive(script)
-    assert app.last_result["verdict"] == "ok", app.last_result
+    assert app.last_result["verdict"] == "tuned", app.last_result
     history = seen["history"]
     assert seen["key"] == "peak_error" and len(history) >= 3
     for axis in range(len(history[0])):
         assert history[-1][axis] < history[0][axis] / 3  # the error fell cycle by cycle
     messages, metadata, _ = read_log(log)
-    assert metadata["run"]["procedure"] == "learn" and metadata["result"]["verdict"] == "ok"
+    assert metadata["run"]["procedure"] == "learn" and metadata["result"]["verdict"] == "tuned"
 
 
 def test_selftune_starts_from_its_tab_on_the_mill_and_logs_its_model(tmp_path):
@@ -289,9 +289,12 @@ def test_selftune_starts_from_its_tab_on_the_mill_and_logs_its_model(tmp_path):
         assert "no valid cycle yet" not in str(app.query_one("#convergence-plot").render())
 
     app = drive(script, rig="mill")
-    assert app.last_result["verdict"] == "ok", app.last_result
+    # A 2 s run is judged on the loop it measured (2 s holds two square-wave periods: off-design
+    # today); what this test guards is that the tab starts a run that reaches a judgement.
+    judged = {"on-design", "off-design"}
+    assert app.last_result["verdict"] in judged, app.last_result
     _, metadata, summary = read_log(log)
-    assert metadata["run"]["procedure"] == "selftune" and metadata["result"]["verdict"] == "ok"
+    assert metadata["run"]["procedure"] == "selftune" and metadata["result"]["verdict"] in judged
     assert "model.json" in [a.name for a in summary.attachment_indexes]
 
 

@@ -70,7 +70,7 @@ def test_learn_at_real_time_pace_pauses_mid_cycle_and_resumes(tmp_path):
     assert seen["still"] == (True, True)
     assert seen["result_shown"]
     result = app.last_result
-    assert result["procedure"] == "learn" and result["verdict"] in ("ok", "not-converged")
+    assert result["procedure"] == "learn" and result["verdict"] in ("tuned", "converged-above-bounds", "not-converged")
     # At real time a 2.5 s cycle takes about 2.5 s of wall time: the run took at least its
     # simulated length (a lower bound only, never a timing assertion the other way).
     assert result["wall_s"] >= result["ticks"] * 0.01 * 0.9
