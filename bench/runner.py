@@ -28,8 +28,8 @@ from bench.fault_placement import CycleFault
 from bench.procedures.base import CycleData, CyclePlan, HasMessages, HasOutput, Procedure
 from bench.session import RigSession, safe_stop
 from bench.sinks import OutputSink, RunRecord
-from bench.validation import (ValidationOptions, held_commands, reference_disagreement, spike_limits,
-                             spike_samples, stick_allowance, stuck_valve_axes, valve_strays)
+from bench.validation import (Spread, ValidationOptions, held_commands, reference_spread, spike_limits,
+                             spike_samples, stick_allowance, stick_excess, stuck_valve_axes, valve_stray_rows)
 from drivers.errors import BadValue, BenchError, FrameLost, MuxSlip
 from drivers.frames import SLOTS_PER_BLOCK, ClockMode
 from drivers.scan import Scan
@@ -135,7 +135,7 @@ class Runner:
         self._seen_complete = False
         self._suspect: tuple[np.ndarray, np.ndarray] | None = None  # the last cycle found stuck
         # Per axis, the disagreement of each of the last reference pairs (codes).
-        self._spreads: deque[np.ndarray] = deque(maxlen=self.options.validation.stick_history)
+        self._spreads: deque[Spread] = deque(maxlen=self.options.validation.stick_history)
         self._stray_ratio: float | None = None  # the last tested cycle's largest stray / allowance
         if self.options.cycle_faults and session.node is None:
             raise BadValue("fault placement cycle=/row=", self.options.cycle_faults[0].spec,
@@ -378,12 +378,11 @@ class Runner:
             axes: list[tuple[int, float]] = []
             if len(self._references) == 2 and self._spreads:
                 # How loosely this rig repeats: the disagreements of recent reference pairs.
-                allowance = stick_allowance(self._spreads, v, retimed=len(sent) != len(self._references[-1][0]))
+                allowance = stick_allowance(self._spreads, v, sent, retimed=len(sent) != len(self._references[-1][0]))
                 closed = plan.table is None
-                strays = valve_strays(sent, feedback, self._references, v, closed)
+                strays = valve_stray_rows(sent, feedback, self._references, v, closed)
                 if strays is not None:
-                    self._stray_ratio = round(float(np.max(strays / allowance)), 2)
-                    axes = [(int(j), round(float(strays[j]), 1)) for j in np.flatnonzero(strays > allowance)]
+                    self._stray_ratio, axes = stick_excess(strays, allowance)
                 if axes and self._suspect is not None and not stuck_valve_axes(sent, feedback, [self._suspect], v,
                                                                                 allowance, closed):
                     # The same answer twice running is no stick (a stick is a passing event): the
@@ -403,8 +402,8 @@ class Runner:
             if self._seen_complete and not stuck:
                 self._references = [*self._references[-1:], (sent, feedback)]
                 if len(self._references) == 2:
-                    spread = reference_disagreement(self._references, v)
-                    if np.all(np.isfinite(spread)):  # two experiments say nothing about repeating one
+                    spread = reference_spread(self._references, v)
+                    if spread is not None:  # two experiments say nothing about repeating one
                         self._spreads.append(spread)
             self._seen_complete = True
             found += stuck

@@ -260,28 +260,50 @@ def stuck_valve_axes(command: np.ndarray, response: np.ndarray, references: Sequ
         references: one or two earlier sound cycles, oldest first, each ``(command,
             response)`` of the same width (the length may differ: a re-timed segment).
         options: the thresholds.
-        allowance: per-axis allowance, codes; default ``stick_margin_codes`` +
-            ``stick_reference_factor`` × the references' own disagreement
-            (`reference_disagreement`). The runner passes the largest disagreement of the
-            last ``stick_history`` reference pairs instead: how loosely this rig repeats.
+        allowance: the allowance, codes: per axis, or per row of `valve_stray_rows` and axis
+            (`stick_allowance`); default `stick_allowance` of the two references' own
+            disagreement. The runner passes that of the last ``stick_history`` reference
+            pairs instead: how loosely this rig repeats, at each place of the motion.
         closed_loop: see `valve_strays`.
 
     Returns:
-        ``(axis, codes)`` for each axis whose stray (`valve_strays`) is beyond the allowance;
-        empty when the cycle is not tested.
+        ``(axis, codes)`` for each axis whose stray (`valve_stray_rows`) is beyond the
+        allowance somewhere, with its largest stray there; empty when the cycle is not tested.
     """
-    strays = valve_strays(command, response, references, options, closed_loop)
+    strays = valve_stray_rows(command, response, references, options, closed_loop)
     if strays is None:
         return []
     if allowance is None:
-        own = reference_disagreement(references, options) if len(references) == 2 else 0.0
-        allowance = options.stick_margin_codes + options.stick_reference_factor * own
-    return [(int(j), round(float(strays[j]), 1)) for j in np.flatnonzero(strays > np.asarray(allowance, dtype=float))]
+        spread = reference_spread(references, options) if len(references) == 2 else None
+        allowance = (stick_allowance([spread], options, np.asarray(command, dtype=float)) if spread is not None
+                     else np.full(strays.shape[1], options.stick_margin_codes))
+    return stick_excess(strays, allowance)[1]
+
+
+def stick_excess(strays: np.ndarray, allowance: np.ndarray) -> tuple[float, list[tuple[int, float]]]:
+    """How a cycle's strays (`valve_stray_rows`) compare with their allowance (`stick_allowance`).
+
+    Returns:
+        The largest stray / allowance over rows and axes (< 1: no stick; logged as
+        ``valve_stray_ratio``), and ``(axis, codes)`` for each axis beyond its allowance at some
+        row, with the largest stray, codes, among its rows beyond it.
+    """
+    allowance = np.broadcast_to(np.asarray(allowance, dtype=float), strays.shape)
+    beyond = strays > allowance
+    axes = [(int(j), round(float(strays[beyond[:, j], j].max()), 1)) for j in np.flatnonzero(beyond.any(axis=0))]
+    return round(float(np.max(strays / allowance)), 2), axes
 
 
 def valve_strays(command: np.ndarray, response: np.ndarray, references: Sequence[Reference],
                  options: ValidationOptions, closed_loop: bool = False) -> np.ndarray | None:
-    """Per axis, how far the cycle's loop residual strays from every reference's at one place, codes.
+    """Per axis, the largest stray of the cycle's loop residual from every reference's (`valve_stray_rows`), codes."""
+    rows = valve_stray_rows(command, response, references, options, closed_loop)
+    return None if rows is None else rows.max(axis=0)
+
+
+def valve_stray_rows(command: np.ndarray, response: np.ndarray, references: Sequence[Reference],
+                     options: ValidationOptions, closed_loop: bool = False) -> np.ndarray | None:
+    """Per window of the cycle and axis, how far its loop residual strays from every reference's there, codes.
 
     The newest reference's loop model (`_fit_loop`) is driven by each cycle's own command;
     the residuals are differenced row by row (`aligned_rows`), averaged over
@@ -296,7 +318,8 @@ def valve_strays(command: np.ndarray, response: np.ndarray, references: Sequence
             experiment.
 
     Returns:
-        The largest stray per axis; None without references, for cycles shorter than
+        Shape (n_samples − ``stick_window`` + 1, n_axes): row k is the window of samples
+        k … k + ``stick_window`` − 1. None without references, for cycles shorter than
         ``stick_window`` + 3 samples, and when the cycle and its references are not one
         experiment (`aligned_rows`, ``stick_repeat_ratio``).
     """
@@ -314,35 +337,74 @@ def valve_strays(command: np.ndarray, response: np.ndarray, references: Sequence
     models = _models(refs[-1])
     residual = _loop_residual(models, c, y)
     return np.min([np.abs(_moving_mean(residual - _at_rows(_loop_residual(models, *ref), r), w))
-                   for ref, r in zip(refs, rows)], axis=0).max(axis=0)
+                   for ref, r in zip(refs, rows)], axis=0)
 
 
-def stick_allowance(spreads: Sequence[np.ndarray], options: ValidationOptions, retimed: bool = False) -> np.ndarray:
-    """Per axis, how far a cycle may stray from its references before a valve is called stuck, codes.
+@dataclass(frozen=True)
+class Spread:
+    """How two sound reference cycles disagreed, at each place of the newer one's motion.
 
-    ``stick_margin_codes`` + ``stick_reference_factor`` × how loosely the rig has repeated:
-    the largest of ``spreads``, and for a re-timed cycle (a speed-up step) also the last one
-    extrapolated a step — each step asks more of the rig, and as flow saturation sets in
-    the disagreement between steps grows by more than a third at once (up to 2.3 times on
-    the robot's vertical axis with its hard flow limit).
+    Attributes:
+        command: the newer reference's command on the feedback scale, (n_samples, n_axes): what
+            a later cycle's rows are matched with (`aligned_rows`).
+        codes: the smoothed |loop residual difference| per window, codes, shape
+            (n_samples − ``stick_window`` + 1, n_axes), rows as `valve_stray_rows`.
+    """
+
+    command: np.ndarray
+    codes: np.ndarray
+
+
+def stick_allowance(spreads: Sequence[Spread], options: ValidationOptions, command: np.ndarray,
+                    retimed: bool = False) -> np.ndarray:
+    """Per window of a cycle and axis, how far it may stray from its references before a valve is called stuck, codes.
+
+    ``stick_margin_codes`` + ``stick_reference_factor`` × how loosely the rig has repeated
+    *at that place of the motion*: each recent reference pair's disagreement (`Spread`) is
+    read at this cycle's rows (`aligned_rows`), widened to its largest within
+    ``stick_window`` rows either way (a stiction break-away a tick early or late), and the
+    pairs' median is taken row by row. A reference pair holding a stick nobody saw — at the
+    default stick rate most cycles hold one, and the first cycles are never tested —
+    disagrees by 13–23 codes at the stick's place, where a clean pair of the robot
+    disagrees by 1–3; taken as the whole cycle's allowance (the largest over the cycle and
+    the pairs, as until 2026-12-23) that hid every later stick. Row by row it widens the
+    allowance only where it stuck, and the median drops it there too while it is in fewer
+    than half of the pairs. For a re-timed cycle (a speed-up step) the allowance is also at
+    least the last pair's extrapolated a step — each step asks more of the rig, and as
+    flow saturation sets in the disagreement between steps grows by more than a third at
+    once (up to 2.3 times on the robot's vertical axis with its hard flow limit).
 
     Args:
-        spreads: the disagreements of recent reference pairs (`reference_disagreement`),
-            oldest first, one array per pair.
-        options: margin and factor.
+        spreads: recent reference pairs' disagreements (`reference_spread`), oldest first.
+        options: margin, factor, window.
+        command: this cycle's command on the feedback scale, (n_samples, n_axes).
         retimed: the cycle is re-timed from its newest reference.
+
+    Returns:
+        Shape (n_samples − ``stick_window`` + 1, n_axes) as `valve_stray_rows`; inf where no
+        pair's rows match this cycle's (another experiment: nothing to allow for).
     """
-    loose = np.max(spreads, axis=0)
-    if retimed and len(spreads) >= 2:
-        loose = np.maximum(loose, spreads[-1] + np.maximum(spreads[-1] - spreads[-2], 0.0))
+    c = np.asarray(command, dtype=float)
+    w = options.stick_window
+    read = []
+    for spread in spreads:
+        rows = aligned_rows(c, spread.command)
+        if rows is not None:
+            at = _at_rows(spread.codes, np.clip(rows[:len(c) - w + 1], 0, len(spread.codes) - 1))
+            read.append(_running_max(at, w))
+    if not read:
+        return np.full((max(len(c) - w + 1, 0), c.shape[1]), np.inf)
+    loose = np.sort(read, axis=0)[(len(read) - 1) // 2]  # the lower median: of two pairs, the smaller
+    if retimed and len(read) >= 2:
+        loose = np.maximum(loose, read[-1] + np.maximum(read[-1] - read[-2], 0.0))
     return options.stick_margin_codes + options.stick_reference_factor * loose
 
 
-def reference_disagreement(references: Sequence[Reference], options: ValidationOptions) -> np.ndarray:
-    """Per axis, the largest smoothed residual difference between two reference cycles, codes.
+def reference_spread(references: Sequence[Reference], options: ValidationOptions) -> Spread | None:
+    """The smoothed residual difference between two reference cycles at each window of the newer (`Spread`), codes.
 
-    The newest reference's loop model is applied to both (rows matched, `aligned_rows`); inf
-    on every axis when the two are not one experiment.
+    The newest reference's loop model is applied to both (rows matched, `aligned_rows`);
+    None when the two are not one experiment (they say nothing about repeating one).
 
     Args:
         references: ``[older, newest]``, each ``(command on the feedback scale, feedback)``.
@@ -351,10 +413,19 @@ def reference_disagreement(references: Sequence[Reference], options: ValidationO
     (old_c, old_y), (new_c, new_y) = (tuple(np.asarray(a, dtype=float) for a in ref) for ref in references)
     rows = _matched(new_c, old_c, options.stick_repeat_ratio)
     if rows is None or min(len(old_c), len(new_c)) < options.stick_window + _NB:
-        return np.full(new_c.shape[1], np.inf)
+        return None
     models = _models((new_c, new_y))
     difference = _loop_residual(models, new_c, new_y) - _at_rows(_loop_residual(models, old_c, old_y), rows)
-    return np.abs(_moving_mean(difference, options.stick_window)).max(axis=0)
+    return Spread(new_c, np.abs(_moving_mean(difference, options.stick_window)))
+
+
+def reference_disagreement(references: Sequence[Reference], options: ValidationOptions) -> np.ndarray:
+    """Per axis, the largest smoothed residual difference between two reference cycles (`reference_spread`), codes.
+
+    inf on every axis when the two are not one experiment.
+    """
+    spread = reference_spread(references, options)
+    return np.full(np.shape(references[-1][0])[1], np.inf) if spread is None else spread.codes.max(axis=0)
 
 
 def _models(reference: tuple[np.ndarray, np.ndarray]) -> list[tuple[np.ndarray, np.ndarray, float] | None]:

@@ -19,7 +19,7 @@ import pytest
 from bench.cli import main
 from bench.runner import bad_samples, fault_report
 from bench.session import resolve_profile
-from bench.validation import (ValidationOptions, aligned_rows, held_commands, reference_disagreement, spike_limits,
+from bench.validation import (Spread, ValidationOptions, aligned_rows, held_commands, reference_disagreement, spike_limits,
                               spike_samples, stick_allowance, stuck_valve_axes, valve_strays)
 from drivers.errors import BadValue
 from logs.reader import RunReader
@@ -179,10 +179,13 @@ def test_the_allowance_grows_with_the_references_own_disagreement():
 
 
 def test_the_allowance_follows_a_disagreement_that_grows_between_retimed_cycles():
-    spreads = [np.array([2.0, 1.0]), np.array([4.0, 1.0])]  # a speed-up nearing saturation on axis 0
+    c = table()
+    rows = len(c) - OPTIONS.stick_window + 1
+    spreads = [Spread(c, np.tile([2.0, 1.0], (rows, 1))), Spread(c, np.tile([4.0, 1.0], (rows, 1)))]  # nearing saturation
     margin, factor = OPTIONS.stick_margin_codes, OPTIONS.stick_reference_factor
-    assert stick_allowance(spreads, OPTIONS).tolist() == [margin + factor * 4, margin + factor * 1]
-    assert stick_allowance(spreads, OPTIONS, retimed=True).tolist() == [margin + factor * 6, margin + factor * 1]
+    assert np.unique(stick_allowance(spreads, OPTIONS, c), axis=0).tolist() == [[margin + factor * 3, margin + factor]]
+    assert np.unique(stick_allowance(spreads, OPTIONS, c, retimed=True), axis=0).tolist() == [
+        [margin + factor * 6, margin + factor]]
 
 
 def test_no_reference_or_too_short_a_cycle_means_no_finding():
