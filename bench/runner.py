@@ -134,7 +134,7 @@ class Runner:
         self._references: list[tuple[np.ndarray, np.ndarray]] = []
         self._seen_complete = False
         self._suspect: tuple[np.ndarray, np.ndarray] | None = None  # the last cycle found stuck
-        # Per axis, the disagreement of each of the last reference pairs (codes).
+        # Per row and axis, the disagreement of each of the last reference pairs (codes).
         self._spreads: deque[Spread] = deque(maxlen=self.options.validation.stick_history)
         self._stray_ratio: float | None = None  # the last tested cycle's largest stray / allowance
         if self.options.cycle_faults and session.node is None:

@@ -22,7 +22,9 @@ The driver already keeps slipped, lost and late scans out of the data. Two fault
   adds a bump of its own. The residuals are compared row by row (rows of a re-timed
   segment, as speed-up makes them, are matched in proportion), smoothed over a few samples
   (friction judder), and a finding needs the bump against both references, beyond a margin
-  plus how loosely the rig has repeated lately (`stick_allowance`). Because the model
+  plus how loosely the rig has repeated lately at that place of the motion
+  (`stick_allowance`: a reference pair holding a stick nobody saw widens it only where that
+  stick was, and not at all while it is in fewer than half of the last pairs). Because the model
   carries the command, the test holds when the command changes between cycles: a learning
   update, a re-timed table (flow saturation in the last speed-up cycles is a residual that
   grows from cycle to cycle, which the allowance follows), a closed loop's answer
@@ -41,6 +43,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.ndimage
 import scipy.signal
 
 from drivers.errors import BadValue
@@ -63,23 +66,28 @@ class ValidationOptions:
             mill; a 5-code slip is not told from noise by this test.
         stick_margin_codes: how far a cycle's smoothed loop residual may stray from both
             references' before a valve is called stuck, feedback codes, on top of
-            ``stick_reference_factor`` × how loosely the rig repeats (`stick_allowance`). 3
-            codes, with the factor 2 and ``stick_history`` 8: over the no-false-finding sweep
-            (``python tests/test_campaign_faults.py --clean``: every shipped motion and load
-            case, the loaded robot learning at rise 2.0/1.5/1.26 s and speeding up into
-            saturation, 3 seeds, realtime runs; 697 tested cycles) the largest stray was 0.71
-            of its allowance, while of 86 sticks placed across play, speed-up and selftune
-            cycles (``--sticks``) 38 of the 42 that changed the response by 20 codes or more
-            were found (the 4 others at the end of the saturated speed-up rise, where
-            saturation and stick look alike), 13 of 14 of 15–20 codes and 16 of 18 of 10–15.
+            ``stick_reference_factor`` × how loosely the rig repeats at that place of the motion
+            (`stick_allowance`). The rule: stuck where, at some window of the cycle, the stray
+            exceeds 3 codes + 2 × the lower median, over the last ``stick_history`` (8)
+            reference pairs, of the pairs' disagreement there (each widened to its largest
+            within ``stick_window`` rows either way). 3 codes and the factor 2: a clean pair of
+            the robot disagrees by 1–3 codes, so the allowance is 5–9 codes where a stick that
+            spoils the data changes the response by 10–45; over clean runs (2026-12-23, lean
+            subset of ``python tests/test_campaign_faults.py --clean``: robot, mill and demo
+            play, learn, speed-up and selftune, seeds 0–2, four realtime runs) the largest
+            stray was 0.92 of its allowance (the loaded robot's speed-up into saturation),
+            while every stick during the robot's motion in a tested cycle at the plant's own
+            rate was found (``tests/test_stuck_valve.py``).
         stick_reference_factor: how many times the rig's recent disagreement between sound
-            cycles (`reference_disagreement` of the last ``stick_history`` reference pairs) is
-            added to the margin: a rig that repeats loosely — the robot's friction
-            break-away, a speed-up nearing saturation — earns a wider allowance, the quiet
-            mill a narrow one (its sticks change ~10 codes).
+            cycles (`reference_spread` of the last ``stick_history`` reference pairs) is
+            added to the margin: a rig that repeats loosely at a place — the robot's friction
+            break-away, a speed-up nearing saturation — earns a wider allowance there, the
+            quiet mill a narrow one (its sticks change ~10 codes).
         stick_history: reference pairs whose disagreement the runner remembers, cycles: one
-            pair is a poor sample of a rig's bursts (a stiction break-away a tick early),
-            eight cover a few of them.
+            pair is a poor sample of a rig's bursts (a stiction break-away a tick early), and
+            of eight the lower median ignores up to four that disagree at one place — a cycle
+            with a stick nobody saw disagrees there with both its neighbours, so an unseen
+            stick is in two pairs at most.
         stick_window: samples over which the residual difference is averaged before it is
             judged. 9: the loaded robot's friction judder on its gravity-aided fall (period ~9
             samples at 10 ms, ±15 codes between cycles) averages out, while a 20-tick stick's
@@ -363,13 +371,14 @@ def stick_allowance(spreads: Sequence[Spread], options: ValidationOptions, comma
     *at that place of the motion*: each recent reference pair's disagreement (`Spread`) is
     read at this cycle's rows (`aligned_rows`), widened to its largest within
     ``stick_window`` rows either way (a stiction break-away a tick early or late), and the
-    pairs' median is taken row by row. A reference pair holding a stick nobody saw — at the
+    pairs' lower median is taken row by row (of an even count the smaller middle one: of
+    two pairs, the smaller). A reference pair holding a stick nobody saw — at the
     default stick rate most cycles hold one, and the first cycles are never tested —
     disagrees by 13–23 codes at the stick's place, where a clean pair of the robot
     disagrees by 1–3; taken as the whole cycle's allowance (the largest over the cycle and
     the pairs, as until 2026-12-23) that hid every later stick. Row by row it widens the
-    allowance only where it stuck, and the median drops it there too while it is in fewer
-    than half of the pairs. For a re-timed cycle (a speed-up step) the allowance is also at
+    allowance only where it stuck, and the lower median drops it there too while it is in
+    at most half of the pairs (a cycle with an unseen stick is in two consecutive ones). For a re-timed cycle (a speed-up step) the allowance is also at
     least the last pair's extrapolated a step — each step asks more of the rig, and as
     flow saturation sets in the disagreement between steps grows by more than a third at
     once (up to 2.3 times on the robot's vertical axis with its hard flow limit).
@@ -391,7 +400,7 @@ def stick_allowance(spreads: Sequence[Spread], options: ValidationOptions, comma
         rows = aligned_rows(c, spread.command)
         if rows is not None:
             at = _at_rows(spread.codes, np.clip(rows[:len(c) - w + 1], 0, len(spread.codes) - 1))
-            read.append(_running_max(at, w))
+            read.append(scipy.ndimage.maximum_filter1d(at, 2 * w + 1, axis=0, mode="nearest"))
     if not read:
         return np.full((max(len(c) - w + 1, 0), c.shape[1]), np.inf)
     loose = np.sort(read, axis=0)[(len(read) - 1) // 2]  # the lower median: of two pairs, the smaller

@@ -183,7 +183,7 @@ def test_the_allowance_follows_a_disagreement_that_grows_between_retimed_cycles(
     rows = len(c) - OPTIONS.stick_window + 1
     spreads = [Spread(c, np.tile([2.0, 1.0], (rows, 1))), Spread(c, np.tile([4.0, 1.0], (rows, 1)))]  # nearing saturation
     margin, factor = OPTIONS.stick_margin_codes, OPTIONS.stick_reference_factor
-    assert np.unique(stick_allowance(spreads, OPTIONS, c), axis=0).tolist() == [[margin + factor * 3, margin + factor]]
+    assert np.unique(stick_allowance(spreads, OPTIONS, c), axis=0).tolist() == [[margin + factor * 2, margin + factor]]
     assert np.unique(stick_allowance(spreads, OPTIONS, c, retimed=True), axis=0).tolist() == [
         [margin + factor * 6, margin + factor]]
 

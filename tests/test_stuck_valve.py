@@ -20,6 +20,7 @@ from bench.motion import load_motion
 from bench.procedures.play import Play
 from bench.runner import Runner
 from bench.session import open_rig
+from bench.validation import Spread, ValidationOptions, stick_allowance
 from logs.reader import RunReader
 from logs.writer import RunLog
 
@@ -40,6 +41,22 @@ def _play(tmp_path: Path, seed: int, faults: list[str]) -> tuple[dict, list[dict
     with RunReader(path) as reader:
         cycles = list(reader.cycles())
     return result, cycles, stuck, table
+
+
+def test_a_reference_pair_with_an_unseen_stick_widens_the_allowance_only_where_it_stuck_and_only_alone():
+    options = ValidationOptions()
+    command = np.tile(np.linspace(1000.0, 3000.0, 651)[:, None], (1, 3))
+    rows = len(command) - options.stick_window + 1
+    clean = np.full((rows, 3), 2.0)  # a clean pair of the robot: ~2 codes of disagreement
+    stuck = clean.copy()
+    stuck[300:340, 2] = 20.0  # the pair holding a stick nobody saw, on axis 3
+    margin, factor = options.stick_margin_codes, options.stick_reference_factor
+    alone = stick_allowance([Spread(command, stuck)], options, command)
+    assert alone[300, 2] == margin + factor * 20 and alone[100, 2] == alone[500, 2] == margin + factor * 2
+    assert np.all(alone[:, :2] == margin + factor * 2)
+    for history in ([stuck, clean], [clean, stuck, clean, stuck], [stuck, clean] * 4):
+        assert np.all(stick_allowance([Spread(command, codes) for codes in history], options, command)
+                      == margin + factor * 2)
 
 
 @pytest.mark.parametrize("seed", [0, 1])
