@@ -74,10 +74,13 @@ class ValidationOptions:
             the robot disagrees by 1–3 codes, so the allowance is 5–9 codes where a stick that
             spoils the data changes the response by 10–45; over clean runs (2026-12-23, lean
             subset of ``python tests/test_campaign_faults.py --clean``: robot, mill and demo
-            play, learn, speed-up and selftune, seeds 0–2, four realtime runs) the largest
-            stray was 0.92 of its allowance (the loaded robot's speed-up into saturation),
-            while every stick during the robot's motion in a tested cycle at the plant's own
-            rate was found (``tests/test_stuck_valve.py``).
+            play, learn, speed-up and selftune, seeds 0–2, four realtime runs; 198 tested
+            cycles) the largest stray was 0.97 of its allowance (the loaded robot's speed-up
+            into saturation: a thin margin there), while of 86 sticks placed across play,
+            speed-up and selftune cycles (``--sticks``) all 41 that changed the response by 20
+            codes or more were found, 15 of 16 of 15–20 codes and 17 of 19 of 10–15, and every
+            stick during the robot's motion in a tested cycle at the plant's own rate
+            (``tests/test_stuck_valve.py``).
         stick_reference_factor: how many times the rig's recent disagreement between sound
             cycles (`reference_spread` of the last ``stick_history`` reference pairs) is
             added to the margin: a rig that repeats loosely at a place — the robot's friction
