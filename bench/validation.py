@@ -22,7 +22,9 @@ The driver already keeps slipped, lost and late scans out of the data. Two fault
   adds a bump of its own. The residuals are compared row by row (rows of a re-timed
   segment, as speed-up makes them, are matched in proportion), smoothed over a few samples
   (friction judder), and a finding needs the bump against both references, beyond a margin
-  plus how loosely the rig has repeated lately (`stick_allowance`). Because the model
+  plus how loosely the rig has repeated lately at that place of the motion
+  (`stick_allowance`: a reference pair holding a stick nobody saw widens it only where that
+  stick was, and not at all while it is in fewer than half of the last pairs). Because the model
   carries the command, the test holds when the command changes between cycles: a learning
   update, a re-timed table (flow saturation in the last speed-up cycles is a residual that
   grows from cycle to cycle, which the allowance follows), a closed loop's answer
@@ -41,6 +43,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.ndimage
 import scipy.signal
 
 from drivers.errors import BadValue
@@ -63,23 +66,31 @@ class ValidationOptions:
             mill; a 5-code slip is not told from noise by this test.
         stick_margin_codes: how far a cycle's smoothed loop residual may stray from both
             references' before a valve is called stuck, feedback codes, on top of
-            ``stick_reference_factor`` × how loosely the rig repeats (`stick_allowance`). 3
-            codes, with the factor 2 and ``stick_history`` 8: over the no-false-finding sweep
-            (``python tests/test_campaign_faults.py --clean``: every shipped motion and load
-            case, the loaded robot learning at rise 2.0/1.5/1.26 s and speeding up into
-            saturation, 3 seeds, realtime runs; 697 tested cycles) the largest stray was 0.71
-            of its allowance, while of 86 sticks placed across play, speed-up and selftune
-            cycles (``--sticks``) 38 of the 42 that changed the response by 20 codes or more
-            were found (the 4 others at the end of the saturated speed-up rise, where
-            saturation and stick look alike), 13 of 14 of 15–20 codes and 16 of 18 of 10–15.
+            ``stick_reference_factor`` × how loosely the rig repeats at that place of the motion
+            (`stick_allowance`). The rule: stuck where, at some window of the cycle, the stray
+            exceeds 3 codes + 2 × the lower median, over the last ``stick_history`` (8)
+            reference pairs, of the pairs' disagreement there (each widened to its largest
+            within ``stick_window`` rows either way). 3 codes and the factor 2: a clean pair of
+            the robot disagrees by 1–3 codes, so the allowance is 5–9 codes where a stick that
+            spoils the data changes the response by 10–45; over clean runs (2026-12-23, lean
+            subset of ``python tests/test_campaign_faults.py --clean``: robot, mill and demo
+            play, learn, speed-up and selftune, seeds 0–2, four realtime runs; 198 tested
+            cycles) the largest stray was 0.97 of its allowance (the loaded robot's speed-up
+            into saturation: a thin margin there), while of 86 sticks placed across play,
+            speed-up and selftune cycles (``--sticks``) all 41 that changed the response by 20
+            codes or more were found, 15 of 16 of 15–20 codes and 17 of 19 of 10–15, and every
+            stick during the robot's motion in a tested cycle at the plant's own rate
+            (``tests/test_stuck_valve.py``).
         stick_reference_factor: how many times the rig's recent disagreement between sound
-            cycles (`reference_disagreement` of the last ``stick_history`` reference pairs) is
-            added to the margin: a rig that repeats loosely — the robot's friction
-            break-away, a speed-up nearing saturation — earns a wider allowance, the quiet
-            mill a narrow one (its sticks change ~10 codes).
+            cycles (`reference_spread` of the last ``stick_history`` reference pairs) is
+            added to the margin: a rig that repeats loosely at a place — the robot's friction
+            break-away, a speed-up nearing saturation — earns a wider allowance there, the
+            quiet mill a narrow one (its sticks change ~10 codes).
         stick_history: reference pairs whose disagreement the runner remembers, cycles: one
-            pair is a poor sample of a rig's bursts (a stiction break-away a tick early),
-            eight cover a few of them.
+            pair is a poor sample of a rig's bursts (a stiction break-away a tick early), and
+            of eight the lower median ignores up to four that disagree at one place — a cycle
+            with a stick nobody saw disagrees there with both its neighbours, so an unseen
+            stick is in two pairs at most.
         stick_window: samples over which the residual difference is averaged before it is
             judged. 9: the loaded robot's friction judder on its gravity-aided fall (period ~9
             samples at 10 ms, ±15 codes between cycles) averages out, while a 20-tick stick's
@@ -260,28 +271,50 @@ def stuck_valve_axes(command: np.ndarray, response: np.ndarray, references: Sequ
         references: one or two earlier sound cycles, oldest first, each ``(command,
             response)`` of the same width (the length may differ: a re-timed segment).
         options: the thresholds.
-        allowance: per-axis allowance, codes; default ``stick_margin_codes`` +
-            ``stick_reference_factor`` × the references' own disagreement
-            (`reference_disagreement`). The runner passes the largest disagreement of the
-            last ``stick_history`` reference pairs instead: how loosely this rig repeats.
+        allowance: the allowance, codes: per axis, or per row of `valve_stray_rows` and axis
+            (`stick_allowance`); default `stick_allowance` of the two references' own
+            disagreement. The runner passes that of the last ``stick_history`` reference
+            pairs instead: how loosely this rig repeats, at each place of the motion.
         closed_loop: see `valve_strays`.
 
     Returns:
-        ``(axis, codes)`` for each axis whose stray (`valve_strays`) is beyond the allowance;
-        empty when the cycle is not tested.
+        ``(axis, codes)`` for each axis whose stray (`valve_stray_rows`) is beyond the
+        allowance somewhere, with its largest stray there; empty when the cycle is not tested.
     """
-    strays = valve_strays(command, response, references, options, closed_loop)
+    strays = valve_stray_rows(command, response, references, options, closed_loop)
     if strays is None:
         return []
     if allowance is None:
-        own = reference_disagreement(references, options) if len(references) == 2 else 0.0
-        allowance = options.stick_margin_codes + options.stick_reference_factor * own
-    return [(int(j), round(float(strays[j]), 1)) for j in np.flatnonzero(strays > np.asarray(allowance, dtype=float))]
+        spread = reference_spread(references, options) if len(references) == 2 else None
+        allowance = (stick_allowance([spread], options, np.asarray(command, dtype=float)) if spread is not None
+                     else np.full(strays.shape[1], options.stick_margin_codes))
+    return stick_excess(strays, allowance)[1]
+
+
+def stick_excess(strays: np.ndarray, allowance: np.ndarray) -> tuple[float, list[tuple[int, float]]]:
+    """How a cycle's strays (`valve_stray_rows`) compare with their allowance (`stick_allowance`).
+
+    Returns:
+        The largest stray / allowance over rows and axes (< 1: no stick; logged as
+        ``valve_stray_ratio``), and ``(axis, codes)`` for each axis beyond its allowance at some
+        row, with the largest stray, codes, among its rows beyond it.
+    """
+    allowance = np.broadcast_to(np.asarray(allowance, dtype=float), strays.shape)
+    beyond = strays > allowance
+    axes = [(int(j), round(float(strays[beyond[:, j], j].max()), 1)) for j in np.flatnonzero(beyond.any(axis=0))]
+    return round(float(np.max(strays / allowance)), 2), axes
 
 
 def valve_strays(command: np.ndarray, response: np.ndarray, references: Sequence[Reference],
                  options: ValidationOptions, closed_loop: bool = False) -> np.ndarray | None:
-    """Per axis, how far the cycle's loop residual strays from every reference's at one place, codes.
+    """Per axis, the largest stray of the cycle's loop residual from every reference's (`valve_stray_rows`), codes."""
+    rows = valve_stray_rows(command, response, references, options, closed_loop)
+    return None if rows is None else rows.max(axis=0)
+
+
+def valve_stray_rows(command: np.ndarray, response: np.ndarray, references: Sequence[Reference],
+                     options: ValidationOptions, closed_loop: bool = False) -> np.ndarray | None:
+    """Per window of the cycle and axis, how far its loop residual strays from every reference's there, codes.
 
     The newest reference's loop model (`_fit_loop`) is driven by each cycle's own command;
     the residuals are differenced row by row (`aligned_rows`), averaged over
@@ -296,7 +329,8 @@ def valve_strays(command: np.ndarray, response: np.ndarray, references: Sequence
             experiment.
 
     Returns:
-        The largest stray per axis; None without references, for cycles shorter than
+        Shape (n_samples − ``stick_window`` + 1, n_axes): row k is the window of samples
+        k … k + ``stick_window`` − 1. None without references, for cycles shorter than
         ``stick_window`` + 3 samples, and when the cycle and its references are not one
         experiment (`aligned_rows`, ``stick_repeat_ratio``).
     """
@@ -314,35 +348,75 @@ def valve_strays(command: np.ndarray, response: np.ndarray, references: Sequence
     models = _models(refs[-1])
     residual = _loop_residual(models, c, y)
     return np.min([np.abs(_moving_mean(residual - _at_rows(_loop_residual(models, *ref), r), w))
-                   for ref, r in zip(refs, rows)], axis=0).max(axis=0)
+                   for ref, r in zip(refs, rows)], axis=0)
 
 
-def stick_allowance(spreads: Sequence[np.ndarray], options: ValidationOptions, retimed: bool = False) -> np.ndarray:
-    """Per axis, how far a cycle may stray from its references before a valve is called stuck, codes.
+@dataclass(frozen=True)
+class Spread:
+    """How two sound reference cycles disagreed, at each place of the newer one's motion.
 
-    ``stick_margin_codes`` + ``stick_reference_factor`` × how loosely the rig has repeated:
-    the largest of ``spreads``, and for a re-timed cycle (a speed-up step) also the last one
-    extrapolated a step — each step asks more of the rig, and as flow saturation sets in
-    the disagreement between steps grows by more than a third at once (up to 2.3 times on
-    the robot's vertical axis with its hard flow limit).
+    Attributes:
+        command: the newer reference's command on the feedback scale, (n_samples, n_axes): what
+            a later cycle's rows are matched with (`aligned_rows`).
+        codes: the smoothed |loop residual difference| per window, codes, shape
+            (n_samples − ``stick_window`` + 1, n_axes), rows as `valve_stray_rows`.
+    """
+
+    command: np.ndarray
+    codes: np.ndarray
+
+
+def stick_allowance(spreads: Sequence[Spread], options: ValidationOptions, command: np.ndarray,
+                    retimed: bool = False) -> np.ndarray:
+    """Per window of a cycle and axis, how far it may stray from its references before a valve is called stuck, codes.
+
+    ``stick_margin_codes`` + ``stick_reference_factor`` × how loosely the rig has repeated
+    *at that place of the motion*: each recent reference pair's disagreement (`Spread`) is
+    read at this cycle's rows (`aligned_rows`), widened to its largest within
+    ``stick_window`` rows either way (a stiction break-away a tick early or late), and the
+    pairs' lower median is taken row by row (of an even count the smaller middle one: of
+    two pairs, the smaller). A reference pair holding a stick nobody saw — at the
+    default stick rate most cycles hold one, and the first cycles are never tested —
+    disagrees by 13–23 codes at the stick's place, where a clean pair of the robot
+    disagrees by 1–3; taken as the whole cycle's allowance (the largest over the cycle and
+    the pairs, as until 2026-12-23) that hid every later stick. Row by row it widens the
+    allowance only where it stuck, and the lower median drops it there too while it is in
+    at most half of the pairs (a cycle with an unseen stick is in two consecutive ones). For a re-timed cycle (a speed-up step) the allowance is also at
+    least the last pair's extrapolated a step — each step asks more of the rig, and as
+    flow saturation sets in the disagreement between steps grows by more than a third at
+    once (up to 2.3 times on the robot's vertical axis with its hard flow limit).
 
     Args:
-        spreads: the disagreements of recent reference pairs (`reference_disagreement`),
-            oldest first, one array per pair.
-        options: margin and factor.
+        spreads: recent reference pairs' disagreements (`reference_spread`), oldest first.
+        options: margin, factor, window.
+        command: this cycle's command on the feedback scale, (n_samples, n_axes).
         retimed: the cycle is re-timed from its newest reference.
+
+    Returns:
+        Shape (n_samples − ``stick_window`` + 1, n_axes) as `valve_stray_rows`; inf where no
+        pair's rows match this cycle's (another experiment: nothing to allow for).
     """
-    loose = np.max(spreads, axis=0)
-    if retimed and len(spreads) >= 2:
-        loose = np.maximum(loose, spreads[-1] + np.maximum(spreads[-1] - spreads[-2], 0.0))
+    c = np.asarray(command, dtype=float)
+    w = options.stick_window
+    read = []
+    for spread in spreads:
+        rows = aligned_rows(c, spread.command)
+        if rows is not None:
+            at = _at_rows(spread.codes, np.clip(rows[:len(c) - w + 1], 0, len(spread.codes) - 1))
+            read.append(scipy.ndimage.maximum_filter1d(at, 2 * w + 1, axis=0, mode="nearest"))
+    if not read:
+        return np.full((max(len(c) - w + 1, 0), c.shape[1]), np.inf)
+    loose = np.sort(read, axis=0)[(len(read) - 1) // 2]  # the lower median: of two pairs, the smaller
+    if retimed and len(read) >= 2:
+        loose = np.maximum(loose, read[-1] + np.maximum(read[-1] - read[-2], 0.0))
     return options.stick_margin_codes + options.stick_reference_factor * loose
 
 
-def reference_disagreement(references: Sequence[Reference], options: ValidationOptions) -> np.ndarray:
-    """Per axis, the largest smoothed residual difference between two reference cycles, codes.
+def reference_spread(references: Sequence[Reference], options: ValidationOptions) -> Spread | None:
+    """The smoothed residual difference between two reference cycles at each window of the newer (`Spread`), codes.
 
-    The newest reference's loop model is applied to both (rows matched, `aligned_rows`); inf
-    on every axis when the two are not one experiment.
+    The newest reference's loop model is applied to both (rows matched, `aligned_rows`);
+    None when the two are not one experiment (they say nothing about repeating one).
 
     Args:
         references: ``[older, newest]``, each ``(command on the feedback scale, feedback)``.
@@ -351,10 +425,19 @@ def reference_disagreement(references: Sequence[Reference], options: ValidationO
     (old_c, old_y), (new_c, new_y) = (tuple(np.asarray(a, dtype=float) for a in ref) for ref in references)
     rows = _matched(new_c, old_c, options.stick_repeat_ratio)
     if rows is None or min(len(old_c), len(new_c)) < options.stick_window + _NB:
-        return np.full(new_c.shape[1], np.inf)
+        return None
     models = _models((new_c, new_y))
     difference = _loop_residual(models, new_c, new_y) - _at_rows(_loop_residual(models, old_c, old_y), rows)
-    return np.abs(_moving_mean(difference, options.stick_window)).max(axis=0)
+    return Spread(new_c, np.abs(_moving_mean(difference, options.stick_window)))
+
+
+def reference_disagreement(references: Sequence[Reference], options: ValidationOptions) -> np.ndarray:
+    """Per axis, the largest smoothed residual difference between two reference cycles (`reference_spread`), codes.
+
+    inf on every axis when the two are not one experiment.
+    """
+    spread = reference_spread(references, options)
+    return np.full(np.shape(references[-1][0])[1], np.inf) if spread is None else spread.codes.max(axis=0)
 
 
 def _models(reference: tuple[np.ndarray, np.ndarray]) -> list[tuple[np.ndarray, np.ndarray, float] | None]:
