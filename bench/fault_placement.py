@@ -19,6 +19,10 @@ from drivers.errors import BadValue
 from drivers.fault_spec import PLACEMENT_KEYS, FaultSpec, trigger_keys
 
 
+MAX_CYCLE = 1_000_000
+"""The largest cycle a fault may be placed in: the most cycles a run attempts (``--max-cycles``)."""
+
+
 @dataclass(frozen=True)
 class CycleFault:
     """A fault to arm when cycle ``cycle`` starts, firing at its row ``row``.
@@ -54,6 +58,8 @@ class CycleFault:
             if value is None or not math.isfinite(value) or not value.is_integer() or value < 0:
                 raise BadValue(f"fault {fault.name!r} {key}", value,
                                "a whole number ≥ 0 (cycle= and row= go together)")
+        if place["cycle"] > MAX_CYCLE:
+            raise BadValue(f"fault {fault.name!r} cycle", place["cycle"], f"a cycle a run reaches, at most {MAX_CYCLE}")
         clash = [key for key in params if key in trigger_keys(fault.name)]
         if clash:
             raise BadValue(f"fault {fault.name!r} parameter", clash[0], "cycle= and row= place the fault; no tick trigger")
@@ -66,12 +72,29 @@ class CycleFault:
 
 
 def split_faults(texts: Iterable[str]) -> tuple[list[str], list[CycleFault]]:
-    """``(armed from the start, placed in cycles)`` of the ``--fault`` specs, in their order."""
+    """``(armed from the start, placed in cycles)`` of the ``--fault`` specs, in their order.
+
+    Raises:
+        BadValue: a spec `CycleFault.parse` refuses, or one armed from the start that can
+            never fire: no trigger (``rate=``, ``tick=``, ``every=``; a ``ref-drift`` starts
+            when armed) or ``rate=0``.
+    """
     now, later = [], []
     for text in texts:
         placed = CycleFault.parse(text)
         if placed is None:
+            _check_fires(FaultSpec.parse(text), text)
             now.append(text)
         else:
             later.append(placed)
     return now, later
+
+
+def _check_fires(fault: FaultSpec, text: str) -> None:
+    if fault.name == "ref-drift":
+        return
+    if not any(key in fault.params for key in trigger_keys(fault.name)):
+        raise BadValue("--fault", text, "a trigger saying when it fires: rate=P, tick=T or every=N "
+                                        "(e.g. mux-slip:rate=0.01), or cycle=C,row=R to place it")
+    if fault.params.get("rate", 1) == 0 and not any(key in fault.params for key in ("tick", "every")):
+        raise BadValue(f"fault {fault.name!r} rate", 0, "a probability per tick > 0 (rate=0 never fires)")

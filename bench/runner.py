@@ -79,6 +79,9 @@ class RunState:
     can take a cycle or two to settle after a stick, which the test sees too)."""
     placed_not_armed: dict[CycleFault, str] = field(default_factory=dict)
     """Faults placed at a row of a cycle that were not armed there, and why."""
+    save_failed: dict[str, str] = field(default_factory=dict)
+    """Output files (``--save-table``…) whose last write failed → the error and the log
+    attachment that keeps the output instead."""
 
 
 class Runner:
@@ -245,6 +248,8 @@ class Runner:
             out["stopped_by"], out["stopped_at_monotonic_s"] = s.stopped_by, s.stopped_at
         if self.options.cycle_faults:
             out["placed_not_armed"] = self._placed_not_armed()
+        if s.save_failed:
+            out["save_failed"] = dict(s.save_failed)
         if node is not None:
             out["injected"] = injected
             out["bad_samples_logged"] = bad_samples(node.corrupted_ticks(), s.good_ticks)
@@ -439,9 +444,21 @@ class Runner:
         if not self.outputs or not isinstance(self.procedure, HasOutput):
             return
         output = self.procedure.output()
-        if output is not None:
-            for sink in self.outputs:
+        if output is None:
+            return
+        for sink in self.outputs:
+            where = str(getattr(sink, "path", sink))
+            try:
                 sink.keep(output)
+            except OSError as exc:
+                # The run goes on: the output is attached to the log at the end (`RunHandle.run`).
+                if where not in self.state.save_failed:
+                    self._event("warning", f"could not write {where}: {exc.strerror or exc}; the output is kept "
+                                           f"in the log as attachment {output.name}",
+                                {"path": where, "attachment": output.name})
+                self.state.save_failed[where] = f"{exc.strerror or exc}; kept in the log as attachment {output.name}"
+            else:
+                self.state.save_failed.pop(where, None)
 
     def _arm_placed_faults(self, cycle: int, plan: CyclePlan) -> None:
         """Arm the faults placed in ``cycle`` at the ticks their rows will be scanned at.

@@ -20,7 +20,8 @@ from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from typing import Any
 
-from bench.fault_placement import split_faults
+from bench.fault_placement import MAX_CYCLE, split_faults
+from bench.files import check_input_file, check_output_path
 from bench.motion import parse_params
 from bench.procedures.base import HasInputs, HasOutput, Procedure
 from bench.procedures.spec import ProcedureSpec, make_settings, number, path, setting, text_value
@@ -51,8 +52,9 @@ class RunSettings:
     node: int = setting(1, "node id", min=1, max=15, scope="connection", group=_RIG)
     mode: str = setting("lockstep", "clock mode", choices=("lockstep", "realtime"), scope="run", group=_RIG)
     interval: float | None = setting(None, "sample interval", unit="s", parse=number, default_text="the profile's",
-                                     scope="run", group=_RIG)
-    seed: int = setting(0, "seed of the embedded rig's noise and faults", min=0, scope="connection", group=_RIG)
+                                     scope="run", group=_RIG, min=0.0001, max=10)
+    seed: int = setting(0, "seed of the embedded rig's noise and faults", min=0, scope="connection", group=_RIG,
+                        max=2**32 - 1)
     fault: list[str] = setting([], "arm a fault on the embedded rig, e.g. mux-slip:rate=0.01, or place it at a row "
                                "of a cycle of every run, e.g. valve-stick:cycle=4,row=35,ticks=30 (repeatable)",
                                parse=text_value, repeat=True, metavar="SPEC", scope="connection", group=_RIG)
@@ -63,8 +65,8 @@ class RunSettings:
     plant_param: list[str] = setting([], "override a [plant] key of the embedded rig's profile, e.g. "
                                      "payload_kg=16.2 or axis2.mass_kg=40 (repeatable)", parse=text_value,
                                      repeat=True, metavar="KEY=VALUE", scope="connection", group=_RIG)
-    window: int = setting(8, "DAC frames in flight when streaming", min=1, scope="run", group=_RIG)
-    max_cycles: int = setting(1000, "hard cap on cycles attempted", min=1, scope="run", group=_RIG)
+    window: int = setting(8, "DAC frames in flight when streaming", min=1, scope="run", group=_RIG, max=1024)
+    max_cycles: int = setting(1000, "hard cap on cycles attempted", min=1, scope="run", group=_RIG, max=MAX_CYCLE)
     out: Path | None = setting(None, "log file", parse=path, default_text="runs/<time>-<procedure>-<rig>.mcap",
                                scope="run", group=_RIG)
 
@@ -98,10 +100,27 @@ def parse_plant_params(items: list[str]) -> dict[str, Any]:
 
 
 def check_run_settings(run: RunSettings) -> None:
-    """Refuse bad motion parameters, plant overrides and fault specs before a rig is opened."""
+    """Refuse bad motion parameters, plant overrides, fault specs and log paths before a rig is opened."""
     parse_params(run.param)
     parse_plant_params(run.plant_param)
     split_faults(run.fault)
+    for option, name in (("--rig", run.rig), ("--motion", run.motion)):
+        # A name is a shipped file; text naming a file (or a .toml) is that file (as the loaders read it).
+        if name is not None and (Path(name).suffix == ".toml" or Path(name).exists()):
+            check_input_file(option, Path(name))
+    if run.out is not None:
+        check_output_path("--out", run.out)
+
+
+def check_files(spec: ProcedureSpec, options: Any) -> None:
+    """Refuse ``options``' input files (a table to play) and its output file unless they can be used."""
+    for field in spec.fields():
+        value = getattr(options, field.name)
+        if isinstance(value, Path):
+            if field.name == spec.saves:
+                check_output_path(field.flag, value)
+            else:
+                check_input_file(field.flag, value)
 
 
 @contextmanager
@@ -229,9 +248,11 @@ def start_run(spec: ProcedureSpec, options: Any, run: RunSettings, session: RigS
     """
     if isinstance(options, Mapping):
         options = spec.make_settings(options, rig=session.profile.name)
+    check_run_settings(run)
+    check_files(spec, options)
+    saves = getattr(options, spec.saves) if spec.saves else None
     _, placed = split_faults(run.fault)
     procedure = spec.build(options, run, session)
-    saves = getattr(options, spec.saves) if spec.saves else None
     # The runner checks its inputs (the scan list, placed faults) before a log file exists.
     runner = Runner(session, procedure, None, RunOptions(max_cycles=run.max_cycles, window=run.window,
                                                          cycle_faults=tuple(placed)),

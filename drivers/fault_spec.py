@@ -17,6 +17,9 @@ from drivers.errors import BadValue
 PLACEMENT_KEYS = ("cycle", "row")
 # When a rig fires a fault: with a probability per tick, once at a tick, or every so many ticks.
 TICK_TRIGGER_KEYS = ("rate", "tick", "every")
+LAST_TICK = 2**31 - 1
+"""The largest ``tick``/``every`` (or placed ``row``) a fault may name: 248 days of ticks at
+100 Hz. A larger one is never reached by a run, so the fault would be armed and never fire."""
 
 
 def trigger_keys(name: str) -> tuple[str, ...]:
@@ -40,7 +43,8 @@ class FaultSpec:
         """Parse ``NAME[:KEY=VALUE,...]``.
 
         Raises:
-            BadValue: no name, an item that is not ``KEY=NUMBER`` (finite), or a key given twice.
+            BadValue: no name, an item that is not ``KEY=NUMBER`` (finite), a key given twice, or
+                a ``tick``, ``every`` or ``row`` past `LAST_TICK`.
         """
         name, _, rest = text.partition(":")
         name = name.strip()
@@ -59,6 +63,8 @@ class FaultSpec:
                 raise BadValue(f"fault {name!r} {key}", value, "a finite number")
             if key in params:
                 raise BadValue(f"fault {name!r} parameter", key, "each key once")
+            if key in ("tick", "every", "row") and abs(number) > LAST_TICK:
+                raise BadValue(f"fault {name!r} {key}", value, f"a tick a run reaches, at most {LAST_TICK}")
             params[key] = number
         return cls(name, params)
 

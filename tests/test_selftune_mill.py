@@ -200,12 +200,15 @@ def test_cli_json_and_model_file(tmp_path, capsys):
     (["--zeta", "0"], "zeta"),
     (["--reference", "square", "--hz", "7"], "samples per half period"),
     (["--settle-samples", "-1"], "switch-on rule"),
-    (["--restart-share", "1.5"], "restart_share"),
+    (["--restart-share", "1.5"], "--restart-share"),
     (["--restart-inflation", "0.5"], "restart_inflation"),
-    (["--u-range", "-1"], "u_range"),
+    (["--u-range", "-1"], "--u-range"),
 ])
 def test_cli_bad_input_exits_2_with_a_clear_message(argv, match, tmp_path, capsys):
-    code = main(["run", "selftune", "--rig", "mill", "--quiet", "--out", str(tmp_path / "x.mcap"), *argv])
+    try:
+        code = main(["run", "selftune", "--rig", "mill", "--quiet", "--out", str(tmp_path / "x.mcap"), *argv])
+    except SystemExit as exc:  # the option's own range, checked as it is parsed
+        code = exc.code
     assert code == 2 and match in capsys.readouterr().err
 
 

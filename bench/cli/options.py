@@ -10,9 +10,17 @@ from __future__ import annotations
 
 import argparse
 from collections.abc import Callable, Iterable, Mapping
-from typing import Any
+from typing import Any, NoReturn
 
 from bench.procedures.spec import SettingError, SettingField, fields_of
+
+class OneLineErrors(argparse.ArgumentParser):
+    """A parser whose usage error is one line (the option, what was typed, what it expects),
+    not the usage block: the long option lists of ``bench run NAME`` buried the error."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
 
 RIG_DEFAULT = argparse.SUPPRESS
 """The argparse default of a setting with per-rig defaults: absent from the Namespace unless

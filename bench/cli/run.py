@@ -14,7 +14,7 @@ import sys
 import threading
 from typing import Any
 
-from bench.cli.options import add_settings, settings_values
+from bench.cli.options import OneLineErrors, add_settings, settings_values
 from bench.procedures import specs
 from bench.procedures.spec import ProcedureSpec, fields_of
 from bench.runner import RunState
@@ -34,7 +34,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     """Register ``bench run`` with one subcommand per procedure of the catalogue."""
     run = sub.add_parser("run", help="run a procedure headless", description=__doc__,
                          formatter_class=argparse.RawDescriptionHelpFormatter)
-    procs = run.add_subparsers(dest="procedure", metavar="PROCEDURE", required=True)
+    procs = run.add_subparsers(dest="procedure", metavar="PROCEDURE", required=True, parser_class=OneLineErrors)
     for spec in specs():
         p = procs.add_parser(spec.name, help=spec.help, description=spec.help)
         add_settings(p, spec.fields())
@@ -71,6 +71,8 @@ def execute(args: argparse.Namespace, spec: ProcedureSpec) -> int:
               "log": str(handle.out), **result}
     for missed in report.get("placed_not_armed", ()):
         print(f"warning: fault not armed: {missed}", file=sys.stderr)
+    for path, why in report.get("save_failed", {}).items():
+        print(f"warning: {path} not written: {why} of {handle.out}", file=sys.stderr)
     if args.json:
         print(json.dumps(report))
     elif not args.quiet:

@@ -436,40 +436,41 @@ class IdentifyOptions(LoopOptions):
 
     method: str = setting("prbs", "prbs: this PRBS/ARX test; sine-sweep: the stepped-sine test, run as "
                           "`bench run sweep` with its options", choices=("prbs", "sine-sweep"))
-    register: int = setting(_DEFAULTS.register, "shift-register stages, 2..11 except 8", group=_PRBS)
+    register: int = setting(_DEFAULTS.register, "shift-register stages, 2..11 except 8", group=_PRBS, min=2, max=11)
     clock: float | None = setting(None, "PRBS clock; the sample rate must be an integer multiple", unit="Hz",
-                                  parse=number, default_text=f"{_DEFAULTS.clock_hz:g}", group=_PRBS)
+                                  parse=number, default_text=f"{_DEFAULTS.clock_hz:g}", group=_PRBS,
+                                  min=0.001, max=100_000)
     hold: float | None = setting(None, "samples per PRBS bit, instead of --clock (clock = sample rate / hold)",
-                                 parse=number, group=_PRBS)
+                                 parse=number, group=_PRBS, min=1, max=100_000)
     amplitude: float = setting(_DEFAULTS.amplitude, "PRBS level, ± about the offset, units of the channel",
-                               group=_PRBS)
-    periods: int = setting(_DEFAULTS.periods, "whole PRBS periods kept per record", min=1, group=_PRBS)
+                               group=_PRBS, min=0, max=1e6)
+    periods: int = setting(_DEFAULTS.periods, "whole PRBS periods kept per record", min=1, group=_PRBS, max=100)
     settle_periods: int = setting(_DEFAULTS.settle_periods, "leading periods dropped while the response settles",
-                                  min=1, group=_PRBS)
+                                  min=1, group=_PRBS, max=100)
     fractional_clock: bool = setting(False, "allow a clock that does not divide the sample rate (Groves's "
                                      "noisy-correlation case)", group=_PRBS)
     monitor: Any = setting("auto", "channel watched for actuator saturation and its limit (auto: SERVOI=50 when "
                            "the rig has SERVOI, the mill's 50 mA valve; 'none' for no monitor)", parse=monitor_spec,
                            metavar="CHANNEL=LIMIT", group=_PRBS)
     na: list[int] = setting(list(_DEFAULTS.na_values), "A orders searched", parse=whole_list, metavar="N|N,M|N-M",
-                            group=_MODEL)
+                            group=_MODEL, min=1, max=20)
     nb: list[int] | None = setting(None, "B lengths searched", parse=whole_list, metavar="N|N,M|N-M",
-                                   default_text="nb = na, Groves's ARX(n, n)", group=_MODEL)
+                                   default_text="nb = na, Groves's ARX(n, n)", group=_MODEL, min=1, max=20)
     nk: list[int] = setting(list(_DEFAULTS.nk_values), "delays searched, samples", parse=whole_list,
-                            metavar="N|N,M|N-M", group=_MODEL)
+                            metavar="N|N,M|N-M", group=_MODEL, min=0, max=100)
     criterion: str = setting(_DEFAULTS.criterion, "information criterion ranking the structures",
                              choices=tuple(CRITERIA), group=_MODEL)
     select: str = setting(_DEFAULTS.select, "validation: fewest parameters within --fit-margin of the best "
                           "validation fit (Groves); criterion: the criterion's choice", choices=SELECTIONS,
                           group=_MODEL)
     fit_margin: float = setting(_DEFAULTS.fit_margin, "validation-fit margin of --select validation",
-                                unit="percentage points", group=_MODEL)
+                                unit="percentage points", group=_MODEL, min=0, max=100)
     max_hz: float = setting(_DEFAULTS.max_hz, "top of the model/data frequency-response comparison", unit="Hz",
-                            group=_MODEL)
+                            group=_MODEL, min=0.01, max=100_000)
     lags: int | None = setting(None, "impulse-response samples", parse=whole, min=1, default_text="0.2 s worth",
-                               group=_MODEL)
+                               group=_MODEL, max=100_000)
     min_fit: float = setting(_DEFAULTS.min_fit_pct, "cross-validation fit below which the verdict is poor-fit",
-                             unit="%", group=_MODEL)
+                             unit="%", group=_MODEL, min=0, max=100)
 
 
 def build(options: IdentifyOptions, run: RunSettings, rig: RigSession) -> Identify:

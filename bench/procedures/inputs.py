@@ -101,6 +101,6 @@ class LoopOptions:
 
     channel: str | None = setting(None, "the loop's input: a DAC axis of the rig", parse=text_value,
                                   default_text="the first")
-    offset: float = setting(0.0, "operating point the test works about, units of the channel")
+    offset: float = setting(0.0, "operating point the test works about, units of the channel", min=-1e6, max=1e6)
     save_model: Path | None = setting(None, "write the model here (JSON); it is also attached to the run log",
                                       parse=path, metavar="PATH")

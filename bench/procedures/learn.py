@@ -287,26 +287,29 @@ class LearningOptions:
     """The learning rule's options, shared by `bench run learn` and `bench run speedup --learn`."""
 
     gain: list[float] = setting([_LEARN_DEFAULTS.gain], "learning gain L per axis, 0 < L ≤ 1", parse=numbers,
-                                metavar="L[,L…]", group=_LEARNING)
+                                metavar="L[,L…]", group=_LEARNING, min=0, max=1)
     bounds: list[float] | None = setting(None, "error bound per axis", unit="codes", parse=numbers, metavar="B[,B…]",
                                          default_text="Vernon's 2,3,4 on a 3-axis rig, else 3 per axis",
-                                         group=_LEARNING)
+                                         group=_LEARNING, min=0, max=65535)
     lead: int = setting(_LEARN_DEFAULTS.lead, "phase lead p: sample i learns from the error p samples later "
-                        "(1 = none)", min=1, group=_LEARNING)
-    decay: float = setting(_LEARN_DEFAULTS.decay, "window exponent at the segment end", group=_LEARNING)
-    window_points: int = setting(_LEARN_DEFAULTS.window_points, "nodes of the window look-up table", group=_LEARNING)
+                        "(1 = none)", min=1, group=_LEARNING, max=1000)
+    decay: float = setting(_LEARN_DEFAULTS.decay, "window exponent at the segment end", group=_LEARNING, min=0, max=100)
+    window_points: int = setting(_LEARN_DEFAULTS.window_points, "nodes of the window look-up table", group=_LEARNING,
+                                 min=2, max=1000)
     filter: float = setting(_LEARN_DEFAULTS.filter_pole, "single-pole filter on the change, its pole; 0 = off",
                             min=0, below=1, metavar="POLE", group=_LEARNING)
     cycles_per_datum: int = setting(_LEARN_DEFAULTS.max_cycles_per_datum,
-                                    "updates at one datum sample before it is skipped", min=1, group=_LEARNING)
+                                    "updates at one datum sample before it is skipped", min=1, group=_LEARNING,
+                                    max=1000)
     learn_cycles: int = setting(_LEARN_DEFAULTS.max_cycles, "learning cycles before giving up as not converged",
-                                min=1, group=_LEARNING)
+                                min=1, group=_LEARNING, max=10_000)
     divergence: float = setting(_LEARN_DEFAULTS.divergence, "stop as diverged when a peak error exceeds this × "
-                                "the best so far + the bound", group=_LEARNING)
+                                "the best so far + the bound", group=_LEARNING, min=1, max=1000)
     auto_bounds: int = setting(0, "measure the bounds from N ≥ 2 untuned repeatability cycles first (0: off)",
-                               metavar="N", group=_LEARNING)
+                               metavar="N", group=_LEARNING, min=0, max=1000)
     bound_sigma: float = setting(_LEARN_DEFAULTS.bound_sigma,
-                                 "standard deviations of the scatter an automatic bound allows", group=_LEARNING)
+                                 "standard deviations of the scatter an automatic bound allows", group=_LEARNING,
+                                 min=0.5, max=10)
 
     def learn_settings(self, n_axes: int, envelope: list[float]) -> LearnSettings:
         """The rule's `LearnSettings` on a rig of ``n_axes`` axes."""
@@ -333,7 +336,7 @@ class LearnOptions(LearningOptions):
                                          "of the untuned motion: a run that was stopped or lost its node resumes "
                                          "where it left off", parse=path, metavar="PATH")
     envelope: list[float] = setting([_LEARN_DEFAULTS.envelope], "stop at once if |error| exceeds this anywhere, "
-                                    "per axis", unit="codes", parse=numbers, metavar="E[,E…]")
+                                    "per axis", unit="codes", parse=numbers, metavar="E[,E…]", min=0, max=65535)
     save_table: Path | None = setting(None, "write the tuned table here (CSV) after every cycle; replay it with "
                                       "play --table", parse=path, metavar="PATH")
 

@@ -205,28 +205,28 @@ class MracsOptions:
 
     plant_hz: list[float] = setting([10.0], "nominal natural frequency of each axis's command→feedback loop "
                                     "(measure it with `bench run sweep`)", unit="Hz", parse=numbers,
-                                    metavar="F[,F…]", group=_MRACS)
+                                    metavar="F[,F…]", group=_MRACS, min=0.01, max=1000)
     plant_zeta: list[float] = setting([0.5], "nominal damping ratio of each axis", parse=numbers, metavar="Z[,Z…]",
-                                      group=_MRACS)
+                                      group=_MRACS, min=0, max=10)
     plant_gain: list[float] = setting([1.0], "nominal static gain of each axis, feedback per command code",
-                                      parse=numbers, metavar="G[,G…]", group=_MRACS)
-    a1: float = setting(_CONTROL.a1, "model damping term 2ζωn", unit="1/s", group=_MRACS)
-    a2: float = setting(_CONTROL.a2, "model stiffness term ωn²", unit="1/s²", group=_MRACS)
+                                      parse=numbers, metavar="G[,G…]", group=_MRACS, min=-1e6, max=1e6)
+    a1: float = setting(_CONTROL.a1, "model damping term 2ζωn", unit="1/s", group=_MRACS, min=0, max=1e6)
+    a2: float = setting(_CONTROL.a2, "model stiffness term ωn²", unit="1/s²", group=_MRACS, min=0, max=1e8)
     q: list[float] = setting(list(_CONTROL.q), "diagonal of the Lyapunov Q", parse=numbers, metavar="QPOS,QVEL",
-                             group=_MRACS)
-    sigma: float = setting(_CONTROL.sigma, "velocity weighting of the adaptation", group=_MRACS)
-    f1: float = setting(_CONTROL.f1, "adaptation gain: integral, state terms", group=_MRACS)
-    f2: float = setting(_CONTROL.f2, "adaptation gain: proportional, state terms", group=_MRACS)
-    f3: float = setting(_CONTROL.f3, "adaptation gain: integral, model-input term", group=_MRACS)
-    f4: float = setting(_CONTROL.f4, "adaptation gain: proportional, model-input term", group=_MRACS)
+                             group=_MRACS, min=0, max=1e9)
+    sigma: float = setting(_CONTROL.sigma, "velocity weighting of the adaptation", group=_MRACS, min=0, max=1e6)
+    f1: float = setting(_CONTROL.f1, "adaptation gain: integral, state terms", group=_MRACS, min=0, max=1)
+    f2: float = setting(_CONTROL.f2, "adaptation gain: proportional, state terms", group=_MRACS, min=0, max=1)
+    f3: float = setting(_CONTROL.f3, "adaptation gain: integral, model-input term", group=_MRACS, min=0, max=1)
+    f4: float = setting(_CONTROL.f4, "adaptation gain: proportional, model-input term", group=_MRACS, min=0, max=1)
     velocity_filter: float = setting(_CONTROL.velocity_filter_s, "time constant of the velocity filter; the "
                                      "default is table 7.7's decay 0.25 per 15 ms tick", unit="s",
-                                     metavar="SECONDS", group=_MRACS)
+                                     metavar="SECONDS", group=_MRACS, min=0, max=10)
     tuning: str = setting(_RUN.tuning, "tuned-segment law: eq. 7.63 or eqs. 7.48–7.52 sampled", choices=TUNINGS,
                           group=_MRACS)
     lead_in: float = setting(_RUN.lead_in_s, "time at the start position before the motion; the default is 50 "
-                             "ticks of 15 ms", unit="s", group=_MRACS)
-    cycles: int = setting(_RUN.cycles, "motions to run", min=1, group=_MRACS)
+                             "ticks of 15 ms", unit="s", group=_MRACS, min=0, max=600)
+    cycles: int = setting(_RUN.cycles, "motions to run", min=1, group=_MRACS, max=10_000)
 
 
 def build(options: MracsOptions, run: RunSettings, rig: RigSession) -> MracsRun:

@@ -74,7 +74,7 @@ class Play:
 class PlayOptions:
     """`bench run play`."""
 
-    cycles: int = setting(3, "valid cycles to run", min=1)
+    cycles: int = setting(3, "valid cycles to run", min=1, max=1_000_000)
     table: Path | None = setting(None, "play a table saved by learn/speedup --save-table instead of the motion",
                                  parse=path, metavar="PATH")
 

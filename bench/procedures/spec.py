@@ -12,6 +12,7 @@ with `SettingField.parse`, so a value means the same wherever it is typed.
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -40,6 +41,8 @@ class Setting:
         unit: the unit of its value (``"s"``, ``"Hz"``, ``"codes"``), or "".
         min, max: inclusive bounds of a number (each number of a list), checked on parsing.
         below: an exclusive upper bound, checked on parsing.
+        finite: a number must be finite (nan and ±inf are refused); False where an infinite
+            value means something (``--u-min -inf``: no lower limit). nan is always refused.
         parse: text → value, raising `SettingError` (default: from the default's type).
         choices: the values allowed.
         repeat: the option may be given many times; the value is the list of them.
@@ -56,6 +59,7 @@ class Setting:
     min: float | None = None
     max: float | None = None
     below: float | None = None
+    finite: bool = True
     parse: Callable[[str], Any] | None = None
     choices: tuple[Any, ...] | None = None
     repeat: bool = False
@@ -141,12 +145,15 @@ class SettingField:
         if not isinstance(number, (int, float)) or isinstance(number, bool):
             return
         s = self.setting
+        if number != number or (s.finite and number in (math.inf, -math.inf)):
+            raise SettingError(f"expected a finite number, got {number}")
+        got = format_value(number)  # a whole number in full, as typed
         if s.min is not None and number < s.min:
-            raise SettingError(f"expected at least {s.min:g}, got {number:g}")
+            raise SettingError(f"expected at least {s.min:g}, got {got}")
         if s.max is not None and number > s.max:
-            raise SettingError(f"expected at most {s.max:g}, got {number:g}")
+            raise SettingError(f"expected at most {s.max:g}, got {got}")
         if s.below is not None and number >= s.below:
-            raise SettingError(f"expected less than {s.below:g}, got {number:g}")
+            raise SettingError(f"expected less than {s.below:g}, got {got}")
 
 
 def format_value(value: Any, exact: bool = False) -> str:
@@ -236,7 +243,9 @@ def whole_list(text: str) -> list[int]:
 
 
 def text_value(text: str) -> str:
-    """Text as typed."""
+    """Text as typed (not empty)."""
+    if not text:
+        raise SettingError("expected some text, got nothing")
     return text
 
 

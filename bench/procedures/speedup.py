@@ -259,22 +259,25 @@ class SpeedupOptions(LearningOptions):
     """`bench run speedup` (the learning options apply with ``--learn``)."""
 
     reduction: float = setting(_DEFAULTS.R, "duration reduction factor per cycle, 0 < R < 1", flag="--R",
-                               group=_SPEEDUP)
+                               group=_SPEEDUP, min=0.01, below=1)
     schedule: str = setting(_DEFAULTS.schedule, "duration schedule: T(k+1)=R·T(k), or equal steps of 1/T²",
                             choices=tuple(sorted(SCHEDULES)), group=_SPEEDUP)
-    cutoff: float = setting(_DEFAULTS.cutoff, "SP6 below this on any axis means saturation", group=_SPEEDUP)
+    cutoff: float = setting(_DEFAULTS.cutoff, "SP6 below this on any axis means saturation", group=_SPEEDUP,
+                            min=0, max=1)
     segment: str | None = setting(None, "segment to shorten", parse=text_value,
                                   default_text="the motion's first tuned one", group=_SPEEDUP)
     law: str = setting(_DEFAULTS.law, "the segment's command law, for SP6", group=_SPEEDUP)
-    min_duration: float = setting(_DEFAULTS.min_duration_s, "never shorten below this", unit="s", group=_SPEEDUP)
-    speedup_cycles: int = setting(_DEFAULTS.max_cycles, "speed-up cycles before giving up", min=1, group=_SPEEDUP)
+    min_duration: float = setting(_DEFAULTS.min_duration_s, "never shorten below this", unit="s", group=_SPEEDUP,
+                                  min=0.01, max=3600)
+    speedup_cycles: int = setting(_DEFAULTS.max_cycles, "speed-up cycles before giving up", min=1, group=_SPEEDUP,
+                                  max=10_000)
     velocity_cutoff: float = setting(_DEFAULTS.velocity_cutoff_hz, "corner of the velocity estimate's 2nd-order "
-                                     "filter", unit="Hz", group=_SPEEDUP)
+                                     "filter", unit="Hz", group=_SPEEDUP, min=0.01, max=10_000)
     velocity_lead: int | None = setting(None, "lead compensating that filter", unit="samples", parse=whole,
-                                        default_text="its group delay", group=_SPEEDUP)
+                                        default_text="its group delay", group=_SPEEDUP, min=0, max=1000)
     learn: bool = setting(False, "then run learn at the chosen duration (ch. 8.5.5)", group=_SPEEDUP)
     envelope: list[float] = setting([_DEFAULTS.envelope], "stop at once if |error| exceeds this anywhere, "
-                                    "per axis", unit="codes", parse=numbers, metavar="E[,E…]")
+                                    "per axis", unit="codes", parse=numbers, metavar="E[,E…]", min=0, max=65535)
     save_table: Path | None = setting(None, "write the tuned table here (CSV) after every cycle; replay it with "
                                       "play --table", parse=path, metavar="PATH")
 

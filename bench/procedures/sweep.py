@@ -248,22 +248,28 @@ class SweepOptions:
     axis: list[str] | None = setting(None, "axis (DAC name) to sweep, repeatable", parse=text_value, repeat=True,
                                      metavar="NAME", default_text="every axis", group=_SINE)
     freqs: list[float] | None = setting(None, "frequencies", unit="Hz", parse=numbers, metavar="F[,F…]",
-                                        default_text="--points log-spaced from --fmin to --fmax", group=_SINE)
-    fmin: float = setting(0.5, "lowest frequency", unit="Hz", group=_SINE)
+                                        default_text="--points log-spaced from --fmin to --fmax", group=_SINE,
+                                        min=0.001, max=10_000)
+    fmin: float = setting(0.5, "lowest frequency", unit="Hz", group=_SINE, min=0.001, max=10_000)
     fmax: float | None = setting(None, "highest frequency", unit="Hz", parse=number,
-                                 default_text="30, or 0.3 × the sample rate if that is lower", group=_SINE)
-    points: int = setting(16, "frequencies between fmin and fmax", group=_SINE)
-    amplitude: float = setting(_DEFAULTS.amplitude, "sine amplitude", unit="codes", group=_SINE)
+                                 default_text="30, or 0.3 × the sample rate if that is lower", group=_SINE,
+                                 min=0.001, max=10_000)
+    points: int = setting(16, "frequencies between fmin and fmax", group=_SINE, min=1, max=1000)
+    amplitude: float = setting(_DEFAULTS.amplitude, "sine amplitude", unit="codes", group=_SINE, min=0, max=65535)
     hold: list[float] | None = setting(None, "codes the axes hold, the sine's centre", parse=numbers,
-                                       metavar="C[,C…]", default_text="the profile's safe codes", group=_SINE)
-    settle: float = setting(_DEFAULTS.settle_s, "settling per frequency", unit="s", group=_SINE)
+                                       metavar="C[,C…]", default_text="the profile's safe codes", group=_SINE,
+                                       min=0, max=65535)
+    settle: float = setting(_DEFAULTS.settle_s, "settling per frequency", unit="s", group=_SINE, min=0, max=600)
     settle_periods: int = setting(_DEFAULTS.settle_periods, "settling per frequency, periods, if longer",
-                                  group=_SINE)
-    integrate: float = setting(_DEFAULTS.integrate_s, "integration per frequency", unit="s", group=_SINE)
+                                  group=_SINE, min=0, max=1000)
+    integrate: float = setting(_DEFAULTS.integrate_s, "integration per frequency", unit="s", group=_SINE,
+                               min=0.01, max=600)
     integrate_periods: int = setting(_DEFAULTS.integrate_periods,
-                                     "integration per frequency, whole periods, if longer", group=_SINE)
+                                     "integration per frequency, whole periods, if longer", group=_SINE,
+                                     min=1, max=1000)
     fit: list[float] = setting([float(v) for v in _DEFAULTS.orders], "fit orders: real poles, quadratic poles, "
-                               "real zeros, quadratic zeros", parse=numbers, metavar="RP,CP,RZ,CZ", group=_SINE)
+                               "real zeros, quadratic zeros", parse=numbers, metavar="RP,CP,RZ,CZ", group=_SINE,
+                               min=0, max=10)
     gain_only: bool = setting(False, "fit the gain data only (default: gain and phase)", group=_SINE)
     bode: Path | None = setting(None, "write the Bode plot (PNG) here at the end", parse=path, metavar="PATH",
                                 group=_SINE)

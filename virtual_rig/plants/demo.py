@@ -19,6 +19,8 @@ from drivers.errors import BadValue
 from drivers.profile import MUX_CHANNELS, RigProfile
 
 _DEFAULTS = {"tau_s": 0.05, "wn_hz": 5.0, "zeta": 0.5, "noise_codes": 0.0}
+RANGES = {"tau_s": 100.0, "wn_hz": 1000.0, "zeta": 100.0, "noise_codes": 100.0}
+"""The largest value of each key: beyond it the plant is a typo, not a test rig."""
 _NOISE_BLOCK = 4096  # noise drawn in blocks: one generator call per 2048 ticks, same sequence
 
 
@@ -37,6 +39,8 @@ class DemoPlant:
             # `value < 0` is False for NaN: finiteness is checked first, or NaN would reach the physics.
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value < 0:
                 raise BadValue(f"{profile.source}: plant.{key}", value, "a finite non-negative number")
+            if value > RANGES[key]:
+                raise BadValue(f"{profile.source}: plant.{key}", value, f"at most {RANGES[key]:g}")
             params[key] = value
         if params["tau_s"] <= 0 or params["wn_hz"] <= 0:
             raise BadValue(f"{profile.source}: plant", params, "tau_s > 0 and wn_hz > 0")

@@ -82,6 +82,9 @@ _MAY_BE_ZERO = {"noise_um", "eccentricity_um", "entry_gauge_um", "hardness_pct",
                 "forward_slip", "stiction_kn", "coulomb_kn", "winder_damping", "tension_damping",
                 "drive_damping", "torque_gradient", "damping"}
 
+RANGE_FACTOR = 1000.0
+"""A number may be at most this many times its default: beyond that it is a typo, not a mill."""
+
 
 class MillParams:
     """Checked plant parameters as attributes (see :data:`DEFAULTS` for names and units).
@@ -127,6 +130,8 @@ def resolve(raw: Mapping[str, Any], source: str) -> MillParams:
                 raise ProfileError(where, value, f"a finite number {lowest}")
             if value < 0 or (value == 0 and key not in _MAY_BE_ZERO):
                 raise ProfileError(where, value, f"a number {lowest}")
+            if value > RANGE_FACTOR * DEFAULTS[key]:
+                raise ProfileError(where, value, f"a number {lowest}, at most {RANGE_FACTOR * DEFAULTS[key]:g}")
             value = float(value)
         values[key] = value
     params = MillParams(values)

@@ -80,6 +80,16 @@ _POSITIVE = {"max_substep_s", "supply_pa", "pump_flow_m3s", "pump_droop", "accum
              "valve_tau_s", "flow_knee", "flow_knee_order", "null_width", "stribeck_velocity", "pressure_filter_s", "gain_per_code"}
 # Keys that may be negative (offsets and the cg of the slide behind its joint reference).
 _SIGNED = {"valve_offset", "offset_codes", "cg_m"}
+# Largest magnitude of a key, where its default says nothing of its scale (a default of 0) or
+# the quantity has a natural ceiling (a probability, a fraction, codes of a 12-bit ADC).
+RANGES: dict[str, float] = {
+    "payload_kg": 500.0, "noise_spike_rate": 1.0, "noise_spike_codes": 500.0, "drift_codes_per_sqrt_s": 100.0,
+    "coupling_12": 1.0, "warm_air_gain": 10.0, "air_fraction": 0.5, "null_width": 1.0, "valve_offset": 0.5,
+    "noise_codes": 100.0, "offset_codes": 500.0, "coulomb": 1.0e5, "breakaway": 1.0e5, "viscous": 1.0e6,
+    "pressure_feedback_per_pa": 1.0e-5, "mass_kg": 5000.0, "inertia_kgm2": 5000.0, "cg_m": 5.0,
+}
+RANGE_FACTOR = 1000.0
+"""Any other key may be at most this many times its default: beyond that it is a typo, not a plant."""
 
 
 def resolve(raw: Mapping[str, Any], source: str) -> tuple[dict[str, float], dict[str, dict[str, Any]]]:
@@ -131,6 +141,9 @@ def _check(source: str, path: str, key: str, value: Any, allowed: Mapping[str, A
         raise ProfileError(where, value, "a number > 0")
     if key not in _SIGNED and value < 0:
         raise ProfileError(where, value, "a number >= 0")
+    ceiling = RANGES.get(key, RANGE_FACTOR * abs(allowed[key]) if _is_number(allowed[key]) else math.inf)
+    if abs(value) > ceiling:
+        raise ProfileError(where, value, f"a magnitude at most {ceiling:g}")
     return float(value)
 
 
