@@ -42,6 +42,10 @@ class RunOptions:
     Attributes:
         max_cycles: hard cap on cycles attempted (valid or not).
         max_repeats: consecutive spoiled cycles tolerated before the run stops with ``fault``.
+        max_spoiled_pct: the share of a cycle's samples (%) a slipped scan, a lost frame or a
+            spike may spoil before the whole cycle is repeated; below it a procedure that takes
+            partial cycles (``takes_partial_cycles``) gets the cycle with those samples marked
+            (`CycleData.valid`). A stuck valve always spoils the whole cycle.
         window: DAC frames in flight while streaming an open-loop table.
         validation: thresholds of the spike and stuck-valve checks on every complete cycle.
         cycle_faults: faults to arm on the embedded rig at a row of a cycle (`bench.fault_placement`).
@@ -49,6 +53,7 @@ class RunOptions:
 
     max_cycles: int = 1000
     max_repeats: int = 5
+    max_spoiled_pct: float = 5.0
     window: int = 8
     validation: ValidationOptions = field(default_factory=ValidationOptions)
     cycle_faults: tuple[CycleFault, ...] = ()
@@ -282,16 +287,34 @@ class Runner:
         self.state.ticks += len(scans)
         if len(command):
             self._held_row = command[-1]
+        # Slipped and lost scans never arrive (None); the samples they would have been are
+        # spoiled. A procedure that takes partial cycles gets the rest, if few enough are.
+        spoiled = np.array([s is None for s in scans], dtype=bool)
+        partial = (bool(getattr(self.procedure, "takes_partial_cycles", False)) and n_done > 0
+                   and not self._estop.is_set() and self._few_enough(spoiled))
+        adc = _filled_codes(scans) if scans and (n_done == len(scans) or partial) else None
+        self._stray_ratio = None
+        if adc is not None and (not faults or partial):
+            start = next(s for s in scans if s is not None)
+            # The scan and the command just before the cycle, when they lead straight into it.
+            row0_tick = start.tick - int(spoiled.argmin())  # the first present scan's row
+            prior = (held, before.codes[self._feedback]) if before.tick == row0_tick - 1 else None
+            found = self._validate(plan, command, adc[:, self._feedback], prior, late_rows, spoiled.any())
+            for exc in found:
+                if partial and exc.rows:  # a spike spoils its own samples, not the cycle
+                    spoiled[list(exc.rows)] = True
+            faults = faults + found
+            partial = partial and self._few_enough(spoiled)  # the spikes' samples count too
         for i, scan in enumerate(scans):
             if scan is not None:
                 self._last_scan = scan
-                self._log_sample(cycle, command[i], scan)
-        adc = np.array([s.codes for s in scans]) if scans and n_done == len(scans) else None
-        self._stray_ratio = None
-        if adc is not None and not faults:
-            # The scan and the command just before the cycle, when they lead straight into it.
-            prior = (held, before.codes[self._feedback]) if before.tick == scans[0].tick - 1 else None
-            faults = self._validate(plan, command, adc[:, self._feedback], prior, late_rows)
+                self._log_sample(cycle, command[i], scan, bad=bool(spoiled[i]))
+        sample_faults = [exc for exc in faults if _spoils_samples(exc)] if partial else []
+        faults = [exc for exc in faults if exc not in sample_faults]
+        for exc in sample_faults:
+            kind = "mux-slip" if isinstance(exc, MuxSlip) else getattr(exc, "kind", type(exc).__name__)
+            self.state.faults[kind] = self.state.faults.get(kind, 0) + 1
+            self._event("fault", str(exc), {"kind": kind, "cycle": cycle, "action": "samples marked spoiled"})
         for exc in faults:
             kind = "mux-slip" if isinstance(exc, MuxSlip) else getattr(exc, "kind", type(exc).__name__)
             self.state.faults[kind] = self.state.faults.get(kind, 0) + 1
@@ -300,16 +323,23 @@ class Runner:
                                    "ticks": len(scans), "first_tick": first_tick}
         if self._stray_ratio is not None:
             summary["valve_stray_ratio"] = self._stray_ratio  # the stuck-valve test's margin: < 1 passed
-        if faults or n_done < len(scans):
+        if spoiled.any():
+            summary["spoiled_samples"] = int(spoiled.sum())
+        if faults or (n_done < len(scans) and not partial):
             self.state.repeats += 1
             summary["verdict"] = "repeat" if not self._estop.is_set() else "aborted"
-            summary["faults"] = [str(e) for e in faults]
+            summary["faults"] = [str(e) for e in faults + sample_faults]
+            if spoiled.any() and not faults:
+                summary["spoiled_pct"] = round(100.0 * spoiled.mean(), 2)
         else:
             self.state.repeats = 0
-            if scans:
-                self._keep_good(scans[0].tick, scans[-1].tick)
+            for i, scan in enumerate(scans):
+                if scan is not None and not spoiled[i]:
+                    self._keep_good(scan.tick, scan.tick)
+            if sample_faults:
+                summary["faults"] = [str(e) for e in sample_faults]
             data = CycleData(cycle, command, self._on_command_scale(adc[:, self._feedback]), adc, first_tick,
-                             iface.interval_s)
+                             iface.interval_s, valid=~spoiled if spoiled.any() else None)
             summary.update(self.procedure.finish_cycle(data))
             summary.setdefault("verdict", "ok")
             self._keep_output()
@@ -328,9 +358,13 @@ class Runner:
         if self.on_cycle is not None:
             self.on_cycle(self.state, summary)
 
+    def _few_enough(self, spoiled: np.ndarray) -> bool:
+        """The spoiled share of a cycle's samples is within ``max_spoiled_pct`` (none is, trivially)."""
+        return len(spoiled) > 0 and 100.0 * spoiled.sum() <= self.options.max_spoiled_pct * len(spoiled)
+
     def _validate(self, plan: CyclePlan, command: np.ndarray, feedback: np.ndarray,
-                  prior: tuple[np.ndarray, np.ndarray] | None = None, late_rows: list[int] | None = None
-                  ) -> list[BenchError]:
+                  prior: tuple[np.ndarray, np.ndarray] | None = None, late_rows: list[int] | None = None,
+                  gaps: bool = False) -> list[BenchError]:
         """What `bench.validation` finds wrong with a complete cycle, as faults that spoil it.
 
         ``prior`` is the command row in force and the feedback scanned just before the cycle:
@@ -342,7 +376,8 @@ class Runner:
         The stuck-valve test compares a cycle with the two previous sound complete ones, so it
         applies from the fourth complete cycle on (the first is never a reference). It tests
         open-loop and closed-loop cycles alike: its loop model relates what was sent to what
-        came back, whoever chose the command.
+        came back, whoever chose the command. A cycle with ``gaps`` (scans lost or slipped,
+        filled in for the spike test) is not tested for a stick, nor taken as a reference.
         """
         v = self.options.validation
         found: list[BenchError] = []
@@ -357,7 +392,8 @@ class Runner:
                 if wanted is not None:
                     wanted = np.vstack([self._on_feedback_scale(np.asarray(prior[0])[None]), wanted])
             found += [SpoiledCycle("spike", f"sensor spike on {names[axis]} at sample {max(row - lead, 0)}: its second "
-                                            "difference is beyond what the axis can do and the cycle's noise")
+                                            "difference is beyond what the axis can do and the cycle's noise",
+                                   rows=_spike_rows(max(row - lead, 0), len(feedback)))
                       for row, axis in spike_samples(seen, self._spike_limits, v.spike_noise_factor, wanted,
                                                      v.spike_command_gain, v.spike_command_deadband_codes)]
         # A closed-loop command that missed its realtime tick changes the response as much as
@@ -369,7 +405,7 @@ class Runner:
         late = bool(late_rows)  # only a closed loop has any
         if late and (held := held_commands(command, late_rows, prior[0] if prior else None)) is not None:
             sent, late = self._on_feedback_scale(held), False
-        if v.check_stuck_valve and not found and not late:  # a spike moves the response too
+        if v.check_stuck_valve and not found and not late and not gaps:  # a spike moves the response too
             names = [dac.name for dac, _ in self._axes]
             axes: list[tuple[int, float]] = []
             if len(self._references) == 2 and self._spreads:
@@ -554,11 +590,14 @@ class Runner:
             rows[:, dac.index] = command[:, j]
         return rows
 
-    def _log_sample(self, cycle: int, command: np.ndarray, scan: Scan) -> None:
+    def _log_sample(self, cycle: int, command: np.ndarray, scan: Scan, bad: bool = False) -> None:
         if self.log is not None:
             codes = scan.codes.tolist()
-            self.log.sample({"cycle": cycle, "tick": scan.tick, "t": scan.t, "command": command.tolist(),
-                             "response": [codes[k] for k in self._feedback], "adc": codes, "ref": scan.raw[0]})
+            record = {"cycle": cycle, "tick": scan.tick, "t": scan.t, "command": command.tolist(),
+                      "response": [codes[k] for k in self._feedback], "adc": codes, "ref": scan.raw[0]}
+            if bad:  # a spike's samples: kept for the record, never taken as good data
+                record["bad"] = True
+            self.log.sample(record)
 
     def _placed_not_armed(self) -> list[str]:
         """Each placed fault that was not armed, and why (the run's ``placed_not_armed``)."""
@@ -674,11 +713,43 @@ def logged_good_ticks(sample_cycles: np.ndarray, sample_ticks: np.ndarray,
 
 
 class SpoiledCycle(BenchError):
-    """A complete cycle whose data a validation check refused (``kind``: ``spike``, ``valve-stick``)."""
+    """A complete cycle whose data a validation check refused (``kind``: ``spike``, ``valve-stick``).
 
-    def __init__(self, kind: str, message: str) -> None:
-        self.kind = kind
+    ``rows`` are the samples it spoiled when it spoiled only some (a spike), else empty (the
+    whole cycle: a stuck valve).
+    """
+
+    def __init__(self, kind: str, message: str, rows: tuple[int, ...] = ()) -> None:
+        self.kind, self.rows = kind, rows
         super().__init__(message)
+
+
+SPIKE_SPAN = (-1, 7)
+"""The rows taken as spoiled around a spike found at row r: r − 1 .. r + 6. The spike test
+reports the first row of the second difference that sees it, two rows before the spike's
+first sample, and counts outliers within 3 rows as one spike; so this covers a spike of up
+to 3 samples (the robot's) with a row to spare either side. A longer one shows as two."""
+
+
+def _spike_rows(row: int, n: int) -> tuple[int, ...]:
+    return tuple(range(max(row + SPIKE_SPAN[0], 0), min(row + SPIKE_SPAN[1], n)))
+
+
+def _spoils_samples(exc: BenchError) -> bool:
+    """A fault that spoils the samples it touched, not the cycle: a slip, a lost frame, a spike."""
+    return isinstance(exc, (MuxSlip, FrameLost)) or bool(getattr(exc, "rows", ()))
+
+
+def _filled_codes(scans: list[Scan | None]) -> np.ndarray:
+    """Every scan's codes, (n, channels); a missing scan's are interpolated from its neighbours
+    (held at the ends) so that checks see no step where a sample is missing."""
+    present = [i for i, s in enumerate(scans) if s is not None]
+    codes = np.array([scans[i].codes for i in present], dtype=float)
+    if len(present) == len(scans):
+        return codes.astype(np.asarray(scans[0].codes).dtype)
+    rows = np.arange(len(scans))
+    filled = np.column_stack([np.interp(rows, present, codes[:, k]) for k in range(codes.shape[1])])
+    return np.rint(filled).astype(np.int64)
 
 
 def jitter_us(scans: list[Scan | None], interval_s: float) -> dict[str, float]:

@@ -67,6 +67,11 @@ class RunSettings:
                                      repeat=True, metavar="KEY=VALUE", scope="connection", group=_RIG)
     window: int = setting(8, "DAC frames in flight when streaming", min=1, scope="run", group=_RIG, max=1024)
     max_cycles: int = setting(1000, "hard cap on cycles attempted", min=1, scope="run", group=_RIG, max=MAX_CYCLE)
+    max_repeats: int = setting(5, "spoiled cycles in a row before the run stops as a fault", min=0, max=1000,
+                               scope="run", group=_RIG)
+    max_spoiled_pct: float = setting(5.0, "share of a cycle's samples a slip, lost frame or spike may spoil before "
+                                     "the cycle is repeated (play and learn keep it with those samples marked)",
+                                     unit="%", min=0, max=100, scope="run", group=_RIG)
     out: Path | None = setting(None, "log file", parse=path, default_text="runs/<time>-<procedure>-<rig>.mcap",
                                scope="run", group=_RIG)
 
@@ -255,6 +260,8 @@ def start_run(spec: ProcedureSpec, options: Any, run: RunSettings, session: RigS
     procedure = spec.build(options, run, session)
     # The runner checks its inputs (the scan list, placed faults) before a log file exists.
     runner = Runner(session, procedure, None, RunOptions(max_cycles=run.max_cycles, window=run.window,
+                                                         max_repeats=run.max_repeats,
+                                                         max_spoiled_pct=run.max_spoiled_pct,
                                                          cycle_faults=tuple(placed)),
                     on_cycle=on_cycle, outputs=[OutputSaver(saves)] if saves is not None else [])
     out = run.out or default_log_path(spec.name, run.rig)

@@ -31,7 +31,10 @@ def read_log(path):
 
 
 def run_cli(capsys, *args):
-    code = main(["run", "play", *args])
+    try:
+        code = main(["run", "play", *args])
+    except SystemExit as exc:  # argparse refused an option
+        code = exc.code
     out, err = capsys.readouterr()
     return code, out, err
 
@@ -67,8 +70,9 @@ def test_same_seed_same_logged_samples(tmp_path, capsys):
 
 def test_faulted_cycles_are_repeated_and_slipped_scans_never_logged(tmp_path, capsys):
     log = tmp_path / "faults.mcap"
+    # --max-spoiled-pct 0: any spoiled sample spoils its cycle (the default keeps the cycle, below).
     code, out, _ = run_cli(capsys, "--cycles", "3", "--fault", "mux-slip:tick=300", "--fault", "drop:tick=800",
-                           "--out", str(log), "--json", "--quiet")
+                           "--max-spoiled-pct", "0", "--out", str(log), "--json", "--quiet")
     result = json.loads(out)
     assert code == 0 and result["cycles"] == 3
     assert result["cycles_attempted"] > 3
@@ -82,6 +86,34 @@ def test_faulted_cycles_are_repeated_and_slipped_scans_never_logged(tmp_path, ca
     verdicts = Counter(m["verdict"] for t, m in messages if t == "/bench/cycle")
     assert verdicts["ok"] == 3 and verdicts["repeat"] == result["cycles_attempted"] - 3
     assert any(t == "/bench/event" and m["kind"] == "fault" for t, m in messages)
+
+
+def test_a_slip_or_a_lost_frame_spoils_its_samples_not_the_cycle_play_keeps(tmp_path, capsys):
+    log = tmp_path / "kept.mcap"
+    code, out, _ = run_cli(capsys, "--cycles", "3", "--fault", "mux-slip:tick=300", "--fault", "drop:tick=800",
+                           "--out", str(log), "--json", "--quiet")
+    result = json.loads(out)
+    assert code == 0 and result["cycles"] == result["cycles_attempted"] == 3  # nothing repeated
+    assert result["bad_samples_logged"] == 0
+    messages, _, _ = read_log(log)
+    samples = [m for t, m in messages if t == "/bench/sample"]
+    assert all(m["ref"] == 3900 for m in samples)  # the slipped scans are not among them
+    assert len(samples) == result["link"]["scans"] - 1
+    cycles = [m for t, m in messages if t == "/bench/cycle"]
+    assert [c["verdict"] for c in cycles] == ["ok"] * 3
+    spoiled = [c.get("spoiled_samples", 0) for c in cycles]
+    ticks = sum(c["ticks"] for c in cycles)
+    assert sum(spoiled) == ticks - len(samples) and 0 < sum(spoiled) < 0.05 * ticks
+    assert any(t == "/bench/event" and m["kind"] == "fault" and m["data"].get("action") == "samples marked spoiled"
+               for t, m in messages)
+
+
+def test_too_many_spoiled_samples_repeat_the_cycle_up_to_max_repeats(tmp_path, capsys):
+    code, out, _ = run_cli(capsys, "--cycles", "2", "--fault", "mux-slip:every=20", "--max-repeats", "2",
+                           "--out", str(tmp_path / "r.mcap"), "--json", "--quiet")
+    result = json.loads(out)
+    assert code == 1 and result["verdict"] == "fault" and result["cycles"] == 0
+    assert result["cycles_attempted"] == 3 and "3 spoiled cycles in a row" in result["reason"]
 
 
 def test_bad_input_is_a_clear_error_with_exit_code_2(tmp_path, capsys):

@@ -19,7 +19,10 @@ from logs.writer import RunLog
 
 
 def run_cli(capsys, *args):
-    code = main(["run", *args])
+    try:
+        code = main(["run", *args])
+    except SystemExit as exc:  # argparse refused an option
+        code = exc.code
     out, err = capsys.readouterr()
     return code, out, err
 
@@ -86,7 +89,8 @@ def test_play_table_rejects_a_table_for_another_rig(tmp_path, capsys):
 
 
 def test_a_mux_slip_repeats_the_cycle_instead_of_learning_from_it(tmp_path, capsys):
-    code, out, err = run_cli(capsys, "learn", "--seed", "2", "--fault", "mux-slip:tick=700",
+    # --max-spoiled-pct 0: a slipped scan spoils the whole cycle (the default learns from the rest, below).
+    code, out, err = run_cli(capsys, "learn", "--seed", "2", "--fault", "mux-slip:tick=700", "--max-spoiled-pct", "0",
                              "--out", str(tmp_path / "slip.mcap"), "--json")
     assert code == 0, err
     result = json.loads(out)
@@ -96,6 +100,30 @@ def test_a_mux_slip_repeats_the_cycle_instead_of_learning_from_it(tmp_path, caps
     with RunReader(tmp_path / "slip.mcap") as reader:
         verdicts = [c["verdict"] for c in reader.cycles()]
     assert verdicts.count("repeat") == 1
+
+
+def test_a_mux_slip_spoils_its_samples_and_learn_keeps_their_correction(tmp_path, capsys):
+    code, out, err = run_cli(capsys, "learn", "--seed", "2", "--fault", "mux-slip:tick=700",
+                             "--out", str(tmp_path / "slip.mcap"), "--json")
+    assert code == 0, err
+    result = json.loads(out)
+    assert result["cycles_attempted"] == result["cycles"] and result["bad_samples_logged"] == 0
+    assert result["faults"]["mux-slip"]["detected"] == 1
+    with RunReader(tmp_path / "slip.mcap") as reader:
+        cycles = reader.cycles()
+        traces = reader.messages("/bench/trace")
+        samples = reader.messages("/bench/sample")
+    slipped = [c for c in cycles if c.get("spoiled_samples")]
+    assert len(slipped) == 1 and slipped[0]["verdict"] != "repeat"
+    k, first = slipped[0]["cycle"], slipped[0]["first_tick"]
+    logged = {m["tick"] - first - 1 for m in samples if m["cycle"] == k}
+    spoiled_rows = sorted(set(range(slipped[0]["ticks"])) - logged)
+    assert len(spoiled_rows) == slipped[0]["spoiled_samples"]
+    # The change learnt in that cycle is zero on the command rows learning from a spoiled
+    # sample (lead 5: row i learns from response row i + 4), and not zero everywhere.
+    change = np.array(next(t for t in traces if t["cycle"] == k)["change"])
+    rows = [r - 4 for r in spoiled_rows if r >= 4]
+    assert np.all(change[:, rows] == 0) and np.any(change != 0)
 
 
 def test_an_error_outside_the_envelope_stops_the_run_safely_with_a_logged_event(tmp_path, capsys):

@@ -50,6 +50,10 @@ class CycleData:
         first_tick: the newest scan's tick when the cycle began; command row 0 is latched at
             it in lockstep, at the tick after it in realtime.
         interval_s: sample interval, s.
+        valid: per row, whether its scan is good data; None when every row is. Only a
+            procedure with a true ``takes_partial_cycles`` attribute is given a cycle with bad
+            rows (a slipped or lost scan, a spike: `bench.runner.RunOptions.max_spoiled_pct`);
+            their response and adc rows are filled in from the neighbours and must not be used.
     """
 
     cycle: int
@@ -59,6 +63,7 @@ class CycleData:
     first_tick: int
     interval_s: float
     extra: dict[str, Any] = field(default_factory=dict)
+    valid: np.ndarray | None = None
 
 
 class Procedure(Protocol):

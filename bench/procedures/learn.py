@@ -22,6 +22,7 @@ import numpy as np
 from bench.procedures.base import Attachment, CycleData, CyclePlan
 from bench.procedures.learning import (
     lead_error,
+    lead_valid,
     learning_change,
     next_datum,
     per_axis,
@@ -163,8 +164,10 @@ class Learn:
             TrackingEnvelopeExceeded: the error left the per-axis envelope somewhere.
         """
         error = self.reference - np.asarray(data.response, dtype=np.int64)
+        if data.valid is not None:  # spoiled samples: no error known there
+            error = np.where(data.valid[:, None], error, 0)
         self._check_envelope(error, data.cycle)
-        peak, mean = segment_errors(error, self.spans)
+        peak, mean = segment_errors(error, self.spans, data.valid)
         summary: dict[str, Any] = {"peak_error": peak, "mean_error": mean}
         change = np.zeros_like(self.command)
         if self.bounds is None:
@@ -176,7 +179,7 @@ class Learn:
             rows = np.concatenate([np.arange(a, b) for a, b in self.spans])
             self.bounds = repeatability_bounds(np.stack(self._repeats)[:, rows], self.settings.bound_sigma)
             summary["bounds"] = self.bounds.tolist()
-        fields, change = self._learn(error, np.asarray(peak))
+        fields, change = self._learn(error, np.asarray(peak), data.valid)
         summary.update(fields)
         self._keep_trace(data.command, data.response, error, change)
         self.last = summary
@@ -226,8 +229,16 @@ class Learn:
         return self.table_output.render(self.tuned_table, self.result()["verdict"])
 
     # --- internals ---------------------------------------------------------------------------
-    def _learn(self, error: np.ndarray, peak: np.ndarray) -> tuple[dict[str, Any], np.ndarray]:
-        """One learning step: summary fields and the change made to the command."""
+    @property
+    def takes_partial_cycles(self) -> bool:
+        """A cycle with a few spoiled samples teaches the rest (`CycleData.valid`) once the
+        bounds are known; repeatability cycles measuring them must be whole."""
+        return self.bounds is not None
+
+    def _learn(self, error: np.ndarray, peak: np.ndarray,
+               valid: np.ndarray | None = None) -> tuple[dict[str, Any], np.ndarray]:
+        """One learning step: summary fields and the change made to the command (rows whose
+        error is not ``valid`` keep their correction)."""
         self.best_peak = peak if self.best_peak is None else np.minimum(self.best_peak, peak)
         self.peak_history.append(peak.tolist())
         score = float(np.max(peak / np.maximum(self.bounds, 1)))
@@ -238,12 +249,19 @@ class Learn:
             self.verdict = "diverged"
             return {"datum": self._datum_field(), "verdict": "diverged"}, change
         led = lead_error(error, self.lead)
+        led_valid = None if valid is None else lead_valid(valid, self.lead)
         for k, (start, stop) in enumerate(self.spans):
             previous = self.datums[k]
             datum = next_datum(led, self.bounds, start, stop, previous, self._tries[k], self.max_cycles_per_datum)
+            if led_valid is not None:
+                # The datum never moves back, so it must not pass a row whose error is unknown.
+                floor = start if previous is None else previous
+                unknown = np.flatnonzero(~led_valid[floor:datum])
+                datum = floor + int(unknown[0]) if unknown.size else datum
             self._tries[k] = self._tries[k] + 1 if datum == previous else 1
             self.datums[k] = datum
-            change += learning_change(led, start, stop, datum, self.gain, self.table, self.settings.filter_pole)
+            change += learning_change(led, start, stop, datum, self.gain, self.table, self.settings.filter_pole,
+                                      led_valid)
         tuned = all(d == stop for d, (_, stop) in zip(self.datums, self.spans))
         summary: dict[str, Any] = {"datum": self._datum_field(), "tuned": tuned}
         if tuned:

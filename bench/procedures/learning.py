@@ -94,7 +94,7 @@ def next_datum(error: np.ndarray, bounds: np.ndarray, start: int, stop: int, pre
 
 
 def learning_change(error: np.ndarray, start: int, stop: int, datum: int, gain: np.ndarray,
-                    table: np.ndarray, filter_pole: float = 0.0) -> np.ndarray:
+                    table: np.ndarray, filter_pole: float = 0.0, valid: np.ndarray | None = None) -> np.ndarray:
     """The whole-code change to the tuned command for one segment and one cycle.
 
     ``rint(L_j · w(i; datum) · f(e[i]))`` on rows ``datum..stop−1``, zero elsewhere, where
@@ -110,6 +110,9 @@ def learning_change(error: np.ndarray, start: int, stop: int, datum: int, gain: 
         gain: L per axis, (axes,).
         table: the window look-up table (`bench.procedures.window.window_table`).
         filter_pole: the filter's pole a, 0 ≤ a < 1 (0: no filter).
+        valid: per row, whether its lead error is good data (`lead_valid`); None: every row.
+            A row without is not changed (its previous correction stays), and its error
+            does not enter the filter (taken as 0).
 
     Returns:
         int64 array shaped like ``error``.
@@ -122,16 +125,27 @@ def learning_change(error: np.ndarray, start: int, stop: int, datum: int, gain: 
     if datum == stop:
         return change
     weights = window(stop - start, datum - start, table)[datum - start:, None]
-    raw = gain * weights * np.asarray(error, dtype=float)[datum:stop]
+    good = np.ones(stop - datum, dtype=bool) if valid is None else np.asarray(valid, dtype=bool)[datum:stop]
+    raw = gain * weights * np.where(good[:, None], np.asarray(error, dtype=float)[datum:stop], 0.0)
     if filter_pole > 0:
         raw = lfilter([1.0 - filter_pole], [1.0, -filter_pole], raw, axis=0)
-    change[datum:stop] = np.rint(raw).astype(np.int64)
+    change[datum:stop] = np.where(good[:, None], np.rint(raw), 0).astype(np.int64)
     return change
 
 
-def segment_errors(error: np.ndarray, spans: list[tuple[int, int]]) -> tuple[list[float], list[float]]:
-    """Peak and mean |error| per axis over the rows of ``spans`` (codes)."""
+def lead_valid(valid: np.ndarray, lead: int) -> np.ndarray:
+    """Per command row, whether the error that corrects it (`lead_error`'s row) is good data."""
+    valid = np.asarray(valid, dtype=bool)
+    rows = np.minimum(np.arange(len(valid)) + lead - 1, len(valid) - 1)
+    return valid[rows]
+
+
+def segment_errors(error: np.ndarray, spans: list[tuple[int, int]],
+                   valid: np.ndarray | None = None) -> tuple[list[float], list[float]]:
+    """Peak and mean |error| per axis over the rows of ``spans`` (codes), the ``valid`` ones only if given."""
     rows = np.concatenate([np.arange(a, b) for a, b in spans])
+    if valid is not None:
+        rows = rows[np.asarray(valid, dtype=bool)[rows]]
     err = np.abs(np.asarray(error, dtype=float)[rows])
     return err.max(axis=0).round(3).tolist(), err.mean(axis=0).round(3).tolist()
 

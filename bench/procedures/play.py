@@ -53,9 +53,13 @@ class Play:
         """The same table every cycle."""
         return CyclePlan(table=self.table)
 
+    takes_partial_cycles = True
+    """A cycle with a few spoiled samples counts: its errors are over the good ones."""
+
     def finish_cycle(self, data: CycleData) -> dict[str, Any]:
-        """Record the per-axis peak and mean error of the cycle."""
-        peak, mean = tracking_error(data.command, data.response)
+        """Record the per-axis peak and mean error of the cycle (over its good samples)."""
+        good = slice(None) if data.valid is None else data.valid
+        peak, mean = tracking_error(data.command[good], data.response[good])
         self.completed += 1
         self.last = {"peak_error": peak, "mean_error": mean}
         return dict(self.last)
