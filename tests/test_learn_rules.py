@@ -10,6 +10,7 @@ from bench.procedures.learn import Learn, LearnSettings, TrackingEnvelopeExceede
 from bench.procedures.learning import (
     first_out_of_bounds,
     lead_error,
+    lead_valid,
     learning_change,
     next_datum,
     repeatability_bounds,
@@ -103,6 +104,19 @@ def test_only_the_segment_from_the_datum_changes_with_gain_per_axis():
     change = learning_change(error, 30, 70, 40, np.array([0.5, 0.9]), FLAT)
     assert np.all(change[:40] == 0) and np.all(change[70:] == 0)
     assert np.all(change[40:70] == [5, 9])
+
+
+def test_rows_without_valid_data_keep_their_correction_and_do_not_feed_the_filter():
+    error = np.full((40, 1), 10.0)
+    error[10:14] = 900.0  # what a slipped scan would have read: never learnt from
+    valid = np.ones(40, dtype=bool)
+    valid[10:14] = False
+    change = learning_change(error, 0, 40, 0, np.array([1.0]), FLAT, valid=valid)[:, 0]
+    assert np.all(change[10:14] == 0) and np.all(change[:10] == 10) and np.all(change[14:] == 10)
+    filtered = learning_change(error, 0, 40, 0, np.array([1.0]), FLAT, filter_pole=0.5, valid=valid)[:, 0]
+    assert np.all(filtered[10:14] == 0) and filtered[14:].max() <= 10  # the 900s never reach the filter
+    # Lead 5: command row i learns from response row i + 4, so rows 6..9 lose their error.
+    assert np.flatnonzero(~lead_valid(valid, 5)).tolist() == [6, 7, 8, 9]
 
 
 def test_single_pole_filter_smooths_the_change_and_lags_a_step():

@@ -444,7 +444,8 @@ class IdentifyOptions(LoopOptions):
                                  parse=number, group=_PRBS, min=1, max=100_000)
     amplitude: float = setting(_DEFAULTS.amplitude, "PRBS level, ± about the offset, units of the channel",
                                group=_PRBS, min=0, max=1e6)
-    periods: int = setting(_DEFAULTS.periods, "whole PRBS periods kept per record", min=1, group=_PRBS, max=100)
+    # ≥ 2: the data's frequency response (bench.control.identify_arx) drops the first kept period.
+    periods: int = setting(_DEFAULTS.periods, "whole PRBS periods kept per record", min=2, group=_PRBS, max=100)
     settle_periods: int = setting(_DEFAULTS.settle_periods, "leading periods dropped while the response settles",
                                   min=1, group=_PRBS, max=100)
     fractional_clock: bool = setting(False, "allow a clock that does not divide the sample rate (Groves's "
