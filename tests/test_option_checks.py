@@ -43,6 +43,9 @@ REFUSED = [
     ("selftune --rig mill --duration 1e9", "--duration"),
     ("selftune --rig mill --duration 2 --na 100", "--na"),
     ("learn --gain inf", "--gain"),
+    ("speedup --velocity-cutoff 50", "--velocity-cutoff"),  # the demo rig's Nyquist frequency
+    ("identify --rig mill --periods 1", "--periods"),
+    ("play --max-spoiled-pct 101", "--max-spoiled-pct"),
 ]
 
 

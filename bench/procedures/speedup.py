@@ -284,6 +284,10 @@ class SpeedupOptions(LearningOptions):
 
 def build(options: SpeedupOptions, run: RunSettings, rig: RigSession) -> Speedup:
     """Shorten the segment of the motion sampled for the rig; learn at the chosen duration with ``learn``."""
+    nyquist = 0.5 / rig.iface.interval_s
+    if not options.velocity_cutoff < nyquist:  # checked here, not first in a cycle's velocity estimate
+        raise BadValue("--velocity-cutoff", options.velocity_cutoff,
+                       f"a frequency below this rig's Nyquist frequency, {nyquist:g} Hz")
     motion, sampled = load_sampled_motion(run, rig)
     n_axes = sampled.codes.shape[1]
     settings = SpeedupSettings(
