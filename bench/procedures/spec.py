@@ -119,7 +119,7 @@ class SettingField:
         """The help line: what it sets, the unit, the range and the default(s)."""
         s = self.setting
         text = s.help + (f", {s.unit}" if s.unit else "")
-        notes = [f"{sign} {bound:g}" for sign, bound in (("≥", s.min), ("≤", s.max), ("<", s.below))
+        notes = [f"{sign} {_bound(bound)}" for sign, bound in (("≥", s.min), ("≤", s.max), ("<", s.below))
                  if bound is not None]
         default = s.default_text if self.default is None else format_value(self.default)
         if default and not self.is_flag:
@@ -149,11 +149,16 @@ class SettingField:
             raise SettingError(f"expected a finite number, got {number}")
         got = format_value(number)  # a whole number in full, as typed
         if s.min is not None and number < s.min:
-            raise SettingError(f"expected at least {s.min:g}, got {got}")
+            raise SettingError(f"expected at least {_bound(s.min)}, got {got}")
         if s.max is not None and number > s.max:
-            raise SettingError(f"expected at most {s.max:g}, got {got}")
+            raise SettingError(f"expected at most {_bound(s.max)}, got {got}")
         if s.below is not None and number >= s.below:
-            raise SettingError(f"expected less than {s.below:g}, got {got}")
+            raise SettingError(f"expected less than {_bound(s.below)}, got {got}")
+
+
+def _bound(bound: float) -> str:
+    """A range bound as it reads best: ``1000000`` for a whole number, else ``0.001``, ``1e+12``."""
+    return str(int(bound)) if float(bound).is_integer() and abs(bound) < 1e9 else f"{bound:g}"
 
 
 def format_value(value: Any, exact: bool = False) -> str:
