@@ -303,8 +303,10 @@ def test_a_fault_placed_at_a_row_of_a_cycle_fires_in_that_cycle_of_each_run(tmp_
         messages, metadata, _ = read_log(log)
         armed = [m for t, m in messages if t == "/bench/event" and m["kind"] == "inject"]
         assert len(armed) == 1 and "(cycle 1, row 20)" in armed[0]["message"]
-        verdicts = [m["verdict"] for t, m in messages if t == "/bench/cycle"]
-        assert verdicts[:3] == ["ok", "repeat", "ok"]  # the lost scan spoiled cycle 1, which ran again
+        cycles = [m for t, m in messages if t == "/bench/cycle"]
+        # The lost scan spoiled its sample of cycle 1, which play kept (bench.runner: max_spoiled_pct).
+        assert [c["verdict"] for c in cycles] == ["ok", "ok", "ok"]
+        assert [c.get("spoiled_samples", 0) for c in cycles] == [0, 1, 0]
         lost.append(metadata["result"]["link"]["lost"])
     assert lost == [1, 2]  # one scan lost a run (the console's link counts over its session)
     assert app.last_result["verdict"] == "ok"
