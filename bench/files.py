@@ -21,6 +21,8 @@ def check_input_file(option: str, path: Path) -> None:
         BadValue: naming ``option`` and saying what is wrong with ``path``.
     """
     path = Path(path)
+    if "\0" in str(path):
+        raise BadValue(option, str(path), "a path without a NUL character")
     if not path.is_file():
         raise BadValue(option, str(path), "an existing file" + (", not a folder" if path.is_dir() else ""))
     size = path.stat().st_size
@@ -45,6 +47,8 @@ def check_output_path(option: str, path: Path) -> None:
     """
     path = Path(path)
     parent = path.parent
+    if "\0" in str(path):
+        raise BadValue(option, str(path), "a path without a NUL character")
     if path.is_dir():
         raise BadValue(option, str(path), "a file name, not a folder")
     if not parent.is_dir():

@@ -52,7 +52,7 @@ NUMBERS = st.one_of(
     st.integers(-2**70, 2**70).map(str),
     st.integers(-3, 300).map(str),
 )
-TEXT = st.one_of(st.text(max_size=12), st.sampled_from(["", " ", "=", "a=b", "x=nan", "1-", "-", "5-1", "0-0"]))
+TEXT = st.one_of(st.text(max_size=12), st.sampled_from(["", " ", "=", "a=b", "x=nan", "1-", "-", "5-1", "0-0", "\x00"]))
 LISTS = st.lists(NUMBERS | st.integers(-5, 50).map(str), min_size=1, max_size=4).map(",".join)
 
 

@@ -43,6 +43,7 @@ REFUSED = [
     ("selftune --rig mill --duration 1e9", "--duration"),
     ("selftune --rig mill --duration 2 --na 100", "--na"),
     ("learn --gain inf", "--gain"),
+    ("identify --rig mill --save-model=\x00", "--save-model"),
     ("speedup --velocity-cutoff 50", "--velocity-cutoff"),  # the demo rig's Nyquist frequency
     ("identify --rig mill --periods 1", "--periods"),
     ("play --max-spoiled-pct 101", "--max-spoiled-pct"),

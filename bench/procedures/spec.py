@@ -258,6 +258,8 @@ def path(text: str) -> Path:
     """A file path."""
     if not text:
         raise SettingError("expected a path")
+    if "\0" in text:  # no file system takes one
+        raise SettingError(f"expected a path without a NUL character, got {text!r}")
     return Path(text)
 
 
