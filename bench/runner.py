@@ -690,7 +690,7 @@ delivered to the procedure. Every other verdict is the procedure's, on data it w
 
 
 def logged_good_ticks(sample_cycles: np.ndarray, sample_ticks: np.ndarray,
-                      cycle_verdicts: dict[int, str]) -> list[list[int]]:
+                      cycle_verdicts: dict[int, str], sample_bad: np.ndarray | None = None) -> list[list[int]]:
     """The scan ticks a run log holds as good data, as merged ``[first, last]`` ranges.
 
     For a rig in another process, whose spoiled ticks the run cannot know: with the rig's
@@ -702,8 +702,12 @@ def logged_good_ticks(sample_cycles: np.ndarray, sample_ticks: np.ndarray,
             ``/bench/sample`` ``cycle`` and ``tick`` columns).
         cycle_verdicts: each cycle's verdict (``/bench/cycle``); a sample of a cycle with
             none (one cut short) or a `SPOILED_VERDICTS` one is not good.
+        sample_bad: each sample's ``bad`` flag (a spike's samples in a kept cycle), or None
+            when the log has none.
     """
     good = np.array([cycle_verdicts.get(int(c), "repeat") not in SPOILED_VERDICTS for c in sample_cycles], dtype=bool)
+    if sample_bad is not None:
+        good &= ~np.asarray(sample_bad, dtype=bool)
     ticks = np.unique(np.asarray(sample_ticks, dtype=np.int64)[good])
     if ticks.size == 0:
         return []

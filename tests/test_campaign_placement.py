@@ -79,7 +79,9 @@ def test_a_fault_placed_at_a_row_of_a_cycle_spoils_that_rows_scan(tmp_path, mode
     assert spoiled["drop"] == [first + 17]
     assert ticks[1][:17] == list(range(first, first + 17))
     assert first + 17 not in ticks[1] and ticks[1][17] == first + 18
-    assert verdicts[1] == "repeat" and verdicts[2] == "ok"  # the spoiled cycle is run again
+    # Play keeps a cycle with one spoiled sample (RunOptions.max_spoiled_pct); a procedure
+    # that does not take partial cycles has it run again.
+    assert verdicts[1] == ("ok" if loop == "table" else "repeat") and verdicts[2] == "ok"
 
 
 @pytest.mark.parametrize("loop", ["table", "closed"])
