@@ -43,9 +43,11 @@ def test_the_rig_record_names_the_spoiled_ticks_and_none_is_in_the_log_as_good(u
     with RunReader(log) as reader:
         samples = reader.samples()
         verdicts = {c["cycle"]: c["verdict"] for c in reader.cycles()}
+        flagged = np.array([m.get("bad", False) for m in reader.messages("/bench/sample")])  # a kept cycle's spike
     spoiled_logged = set(samples["tick"][np.isin(samples["tick"], [780, 781, 782])].tolist())
-    assert spoiled_logged == {780, 781, 782}  # logged, as the record of the repeated cycle ...
-    assert bad_samples(record["corrupted_ticks"], logged_good_ticks(samples["cycle"], samples["tick"], verdicts)) == 0
+    assert spoiled_logged == {780, 781, 782}  # logged, as the record of the cycle ...
+    good = logged_good_ticks(samples["cycle"], samples["tick"], verdicts, flagged)
+    assert bad_samples(record["corrupted_ticks"], good) == 0
     everything = [[int(samples["tick"].min()), int(samples["tick"].max())]]
     assert bad_samples(record["corrupted_ticks"], everything) == 3  # ... and never as good data
 
