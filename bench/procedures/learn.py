@@ -20,15 +20,16 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from bench.procedures.base import Attachment, CycleData, CyclePlan
+from bench.envelope import check_table
 from bench.procedures.learning import (
     lead_error,
+    lead_valid,
     learning_change,
     next_datum,
     per_axis,
     repeatability_bounds,
     segment_errors,
 )
-from bench.envelope import check_table
 from bench.procedures.inputs import load_sampled_motion, motion_attachment, motion_facts, within_envelope
 from bench.procedures.spec import Figure, ProcedureSpec, Verdict, numbers, path, setting, text_value
 from bench.procedures.tablefile import TableOutput, read_table_file
@@ -167,9 +168,11 @@ class Learn:
             TrackingEnvelopeExceeded: the error left the per-axis envelope somewhere.
         """
         error = self.reference - np.asarray(data.response, dtype=np.int64)
+        if data.valid is not None:  # spoiled samples: no error known there
+            error = np.where(data.valid[:, None], error, 0)
         self._check_envelope(error, data.cycle)
-        peak, mean = segment_errors(error, self.spans)
-        whole = np.abs(error).max(axis=0).round(3).tolist()
+        peak, mean = segment_errors(error, self.spans, data.valid)
+        whole = np.abs(error).max(axis=0).round(3).tolist()  # spoiled rows count as no error
         summary: dict[str, Any] = {"peak_error": peak, "mean_error": mean, "peak_error_tuned_window": peak,
                                    "peak_error_whole_cycle": whole}
         change = np.zeros_like(self.command)
@@ -182,7 +185,7 @@ class Learn:
             rows = np.concatenate([np.arange(a, b) for a, b in self.spans])
             self.bounds = repeatability_bounds(np.stack(self._repeats)[:, rows], self.settings.bound_sigma)
             summary["bounds"] = self.bounds.tolist()
-        fields, change = self._learn(error, np.asarray(peak))
+        fields, change = self._learn(error, np.asarray(peak), data.valid)
         summary.update(fields, **{"pass": self.passes})
         self._keep_trace(data.command, data.response, error, change)
         self.last = summary
@@ -254,8 +257,16 @@ class Learn:
             key: result[key] for key in ("final_peak_error_tuned_window", "final_peak_error_whole_cycle", "bounds")})
 
     # --- internals ---------------------------------------------------------------------------
-    def _learn(self, error: np.ndarray, peak: np.ndarray) -> tuple[dict[str, Any], np.ndarray]:
-        """One learning step: summary fields and the change made to the command.
+    @property
+    def takes_partial_cycles(self) -> bool:
+        """A cycle with a few spoiled samples teaches the rest (`CycleData.valid`) once the
+        bounds are known; repeatability cycles measuring them must be whole."""
+        return self.bounds is not None
+
+    def _learn(self, error: np.ndarray, peak: np.ndarray,
+               valid: np.ndarray | None = None) -> tuple[dict[str, Any], np.ndarray]:
+        """One learning step: summary fields and the change made to the command (rows whose
+        error is not ``valid`` keep their correction).
 
         ``peak`` is over the whole tuned window (every row of the segments, those behind the
         datum included). The cycle is `tuned` when that is within the bounds on every axis
@@ -278,7 +289,8 @@ class Learn:
             self.verdict, self.cycles_to_tune = "tuned", self.updates
             return {"datum": self._datum_field(), "tuned": True, "verdict": "tuned"}, change
         led = lead_error(error, self.lead)
-        change = self._datums_and_change(led)
+        led_valid = None if valid is None else lead_valid(valid, self.lead)
+        change = self._datums_and_change(led, led_valid)
         if all(d == stop for d, (_, stop) in zip(self.datums, self.spans)):
             # The rule has reached every segment's end with the window above a bound.
             if score >= self._pass_score:
@@ -287,7 +299,7 @@ class Learn:
             # Above a bound behind the datums: a new pass from the first sample out of bounds.
             self._pass_score, self.passes = score, self.passes + 1
             self.datums, self._tries = [None] * len(self.spans), [0] * len(self.spans)
-            change = self._datums_and_change(led)
+            change = self._datums_and_change(led, led_valid)
         summary: dict[str, Any] = {"datum": self._datum_field(), "tuned": False}
         if self.updates >= self.max_cycles:
             self.verdict = "not-converged"
@@ -297,15 +309,22 @@ class Learn:
             self.updates += 1
         return summary, change
 
-    def _datums_and_change(self, led: np.ndarray) -> np.ndarray:
-        """This cycle's datum of every segment (updating the tries) and the change they make."""
+    def _datums_and_change(self, led: np.ndarray, led_valid: np.ndarray | None) -> np.ndarray:
+        """This cycle's datum of every segment (updating the tries) and the change they make;
+        ``led_valid`` marks the rows whose (lead) error is known (None: all)."""
         change = np.zeros_like(self.command)
         for k, (start, stop) in enumerate(self.spans):
             previous = self.datums[k]
             datum = next_datum(led, self.bounds, start, stop, previous, self._tries[k], self.max_cycles_per_datum)
+            if led_valid is not None:
+                # The datum never moves back, so it must not pass a row whose error is unknown.
+                floor = start if previous is None else previous
+                unknown = np.flatnonzero(~led_valid[floor:datum])
+                datum = floor + int(unknown[0]) if unknown.size else datum
             self._tries[k] = self._tries[k] + 1 if datum == previous else 1
             self.datums[k] = datum
-            change += learning_change(led, start, stop, datum, self.gain, self.table, self.settings.filter_pole)
+            change += learning_change(led, start, stop, datum, self.gain, self.table, self.settings.filter_pole,
+                                      led_valid)
         return change
 
     def _datum_field(self) -> int:
@@ -338,26 +357,29 @@ class LearningOptions:
     """The learning rule's options, shared by `bench run learn` and `bench run speedup --learn`."""
 
     gain: list[float] = setting([_LEARN_DEFAULTS.gain], "learning gain L per axis, 0 < L ≤ 1", parse=numbers,
-                                metavar="L[,L…]", group=_LEARNING)
+                                metavar="L[,L…]", group=_LEARNING, min=0, max=1)
     bounds: list[float] | None = setting(None, "error bound per axis", unit="codes", parse=numbers, metavar="B[,B…]",
                                          default_text="Vernon's 2,3,4 on a 3-axis rig, else 3 per axis",
-                                         group=_LEARNING)
+                                         group=_LEARNING, min=0, max=65535)
     lead: int = setting(_LEARN_DEFAULTS.lead, "phase lead p: sample i learns from the error p samples later "
-                        "(1 = none)", min=1, group=_LEARNING)
-    decay: float = setting(_LEARN_DEFAULTS.decay, "window exponent at the segment end", group=_LEARNING)
-    window_points: int = setting(_LEARN_DEFAULTS.window_points, "nodes of the window look-up table", group=_LEARNING)
+                        "(1 = none)", min=1, group=_LEARNING, max=1000)
+    decay: float = setting(_LEARN_DEFAULTS.decay, "window exponent at the segment end", group=_LEARNING, min=0, max=100)
+    window_points: int = setting(_LEARN_DEFAULTS.window_points, "nodes of the window look-up table", group=_LEARNING,
+                                 min=2, max=1000)
     filter: float = setting(_LEARN_DEFAULTS.filter_pole, "single-pole filter on the change, its pole; 0 = off",
                             min=0, below=1, metavar="POLE", group=_LEARNING)
     cycles_per_datum: int = setting(_LEARN_DEFAULTS.max_cycles_per_datum,
-                                    "updates at one datum sample before it is skipped", min=1, group=_LEARNING)
+                                    "updates at one datum sample before it is skipped", min=1, group=_LEARNING,
+                                    max=1000)
     learn_cycles: int = setting(_LEARN_DEFAULTS.max_cycles, "learning cycles before giving up as not converged",
-                                min=1, group=_LEARNING)
+                                min=1, group=_LEARNING, max=10_000)
     divergence: float = setting(_LEARN_DEFAULTS.divergence, "stop as diverged when a peak error exceeds this × "
-                                "the best so far + the bound", group=_LEARNING)
+                                "the best so far + the bound", group=_LEARNING, min=1, max=1000)
     auto_bounds: int = setting(0, "measure the bounds from N ≥ 2 untuned repeatability cycles first (0: off)",
-                               metavar="N", group=_LEARNING)
+                               metavar="N", group=_LEARNING, min=0, max=1000)
     bound_sigma: float = setting(_LEARN_DEFAULTS.bound_sigma,
-                                 "standard deviations of the scatter an automatic bound allows", group=_LEARNING)
+                                 "standard deviations of the scatter an automatic bound allows", group=_LEARNING,
+                                 min=0.5, max=10)
 
     def learn_settings(self, n_axes: int, envelope: list[float]) -> LearnSettings:
         """The rule's `LearnSettings` on a rig of ``n_axes`` axes."""
@@ -384,7 +406,7 @@ class LearnOptions(LearningOptions):
                                          "of the untuned motion: a run that was stopped or lost its node resumes "
                                          "where it left off", parse=path, metavar="PATH")
     envelope: list[float] = setting([_LEARN_DEFAULTS.envelope], "stop at once if |error| exceeds this anywhere, "
-                                    "per axis", unit="codes", parse=numbers, metavar="E[,E…]")
+                                    "per axis", unit="codes", parse=numbers, metavar="E[,E…]", min=0, max=65535)
     save_table: Path | None = setting(None, "write the tuned table here (CSV) after every cycle; replay it with "
                                       "play --table", parse=path, metavar="PATH")
 

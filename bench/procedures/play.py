@@ -87,18 +87,26 @@ class Play:
         """The same table every cycle."""
         return CyclePlan(table=self.table)
 
+    takes_partial_cycles = True
+    """A cycle with a few spoiled samples counts: its errors are over the good ones."""
+
     def finish_cycle(self, data: CycleData) -> dict[str, Any]:
-        """The per-axis peak and mean error against the motion after the approach, the approach's
-        own peak, and the peak over the tuned window when the table names one."""
+        """The per-axis peak and mean error against the motion after the approach (over the
+        cycle's good samples), the approach's own peak, and the peak over the tuned window when
+        the table names one."""
         t = self.target
         response = np.asarray(data.response)
+        good = np.ones(len(response), bool) if data.valid is None else np.asarray(data.valid, bool)
         a = min(t.approach, len(response) - 1)
-        peak, mean = tracking_error(t.reference[a:], response[a:])
+        after = np.arange(a, len(response))[good[a:]]
+        peak, mean = tracking_error(t.reference[after], response[after])
         self.last = {"peak_error": peak, "mean_error": mean, "approach_rows": a}
-        if a:
-            self.last["approach_peak_error"] = tracking_error(t.reference[:a], response[:a])[0]
+        if a and good[:a].any():
+            before = np.flatnonzero(good[:a])
+            self.last["approach_peak_error"] = tracking_error(t.reference[before], response[before])[0]
         if t.tuned:
             rows = np.concatenate([np.arange(lo, hi) for lo, hi in t.tuned])
+            rows = rows[good[rows]]
             self.last["peak_error_tuned_window"] = tracking_error(t.reference[rows], response[rows])[0]
         self.completed += 1
         return dict(self.last)
@@ -171,7 +179,7 @@ def _approach(sampled: Any) -> int:
 class PlayOptions:
     """`bench run play`."""
 
-    cycles: int = setting(3, "valid cycles to run", min=1)
+    cycles: int = setting(3, "valid cycles to run", min=1, max=1_000_000)
     table: Path | None = setting(None, "play a table saved by learn/speedup --save-table instead of the motion",
                                  parse=path, metavar="PATH")
 

@@ -12,6 +12,7 @@ with `SettingField.parse`, so a value means the same wherever it is typed.
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -43,6 +44,8 @@ class Setting:
         unit: the unit of its value (``"s"``, ``"Hz"``, ``"codes"``), or "".
         min, max: inclusive bounds of a number (each number of a list), checked on parsing.
         below: an exclusive upper bound, checked on parsing.
+        finite: a number must be finite (nan and ±inf are refused); False where an infinite
+            value means something (``--u-min -inf``: no lower limit). nan is always refused.
         parse: text → value, raising `SettingError` (default: from the default's type).
         choices: the values allowed.
         repeat: the option may be given many times; the value is the list of them.
@@ -59,6 +62,7 @@ class Setting:
     min: float | None = None
     max: float | None = None
     below: float | None = None
+    finite: bool = True
     parse: Callable[[str], Any] | None = None
     choices: tuple[Any, ...] | None = None
     repeat: bool = False
@@ -118,7 +122,7 @@ class SettingField:
         """The help line: what it sets, the unit, the range and the default(s)."""
         s = self.setting
         text = s.help + (f", {s.unit}" if s.unit else "")
-        notes = [f"{sign} {bound:g}" for sign, bound in (("≥", s.min), ("≤", s.max), ("<", s.below))
+        notes = [f"{sign} {_bound(bound)}" for sign, bound in (("≥", s.min), ("≤", s.max), ("<", s.below))
                  if bound is not None]
         default = s.default_text if self.default is None else format_value(self.default)
         if default and not self.is_flag:
@@ -144,12 +148,20 @@ class SettingField:
         if not isinstance(number, (int, float)) or isinstance(number, bool):
             return
         s = self.setting
+        if number != number or (s.finite and number in (math.inf, -math.inf)):
+            raise SettingError(f"expected a finite number, got {number}")
+        got = format_value(number)  # a whole number in full, as typed
         if s.min is not None and number < s.min:
-            raise SettingError(f"expected at least {s.min:g}, got {number:g}")
+            raise SettingError(f"expected at least {_bound(s.min)}, got {got}")
         if s.max is not None and number > s.max:
-            raise SettingError(f"expected at most {s.max:g}, got {number:g}")
+            raise SettingError(f"expected at most {_bound(s.max)}, got {got}")
         if s.below is not None and number >= s.below:
-            raise SettingError(f"expected less than {s.below:g}, got {number:g}")
+            raise SettingError(f"expected less than {_bound(s.below)}, got {got}")
+
+
+def _bound(bound: float) -> str:
+    """A range bound as it reads best: ``1000000`` for a whole number, else ``0.001``, ``1e+12``."""
+    return str(int(bound)) if float(bound).is_integer() and abs(bound) < 1e9 else f"{bound:g}"
 
 
 def format_value(value: Any, exact: bool = False) -> str:
@@ -239,7 +251,9 @@ def whole_list(text: str) -> list[int]:
 
 
 def text_value(text: str) -> str:
-    """Text as typed."""
+    """Text as typed (not empty)."""
+    if not text:
+        raise SettingError("expected some text, got nothing")
     return text
 
 
@@ -247,6 +261,8 @@ def path(text: str) -> Path:
     """A file path."""
     if not text:
         raise SettingError("expected a path")
+    if "\0" in text:  # no file system takes one
+        raise SettingError(f"expected a path without a NUL character, got {text!r}")
     return Path(text)
 
 
