@@ -96,7 +96,7 @@ def test_play_table_rejects_a_table_for_another_rig(tmp_path, capsys):
 
 def test_a_mux_slip_repeats_the_cycle_instead_of_learning_from_it(tmp_path, capsys):
     # --max-spoiled-pct 0: a slipped scan spoils the whole cycle (the default learns from the rest, below).
-    code, out, err = run_cli(capsys, "learn", "--seed", "2", "--fault", "mux-slip:tick=700", "--max-spoiled-pct", "0",
+    code, out, err = run_cli(capsys, "learn", "--seed", "3", "--fault", "mux-slip:tick=700", "--max-spoiled-pct", "0",
                              "--out", str(tmp_path / "slip.mcap"), "--json")
     assert code == 0, err
     result = json.loads(out)
@@ -109,7 +109,7 @@ def test_a_mux_slip_repeats_the_cycle_instead_of_learning_from_it(tmp_path, caps
 
 
 def test_a_mux_slip_spoils_its_samples_and_learn_keeps_their_correction(tmp_path, capsys):
-    code, out, err = run_cli(capsys, "learn", "--seed", "2", "--fault", "mux-slip:tick=700",
+    code, out, err = run_cli(capsys, "learn", "--seed", "3", "--fault", "mux-slip:tick=700",
                              "--out", str(tmp_path / "slip.mcap"), "--json")
     assert code == 0, err
     result = json.loads(out)
