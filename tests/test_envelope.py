@@ -11,6 +11,7 @@ import pytest
 from bench.cli import main
 from bench.envelope import PERSISTENT_TICKS, CommandLimiter, EnvelopeStop, check_table
 from bench.motion import load_motion
+from bench.procedures import spec
 from bench.procedures.base import CyclePlan
 from bench.procedures.tablefile import format_table
 from bench.runner import RunOptions, Runner
@@ -178,7 +179,7 @@ def test_a_closed_loop_that_keeps_asking_past_the_range_is_stopped_safely():
 def test_the_shipped_closed_loops_never_touch_the_limiter(argv, tmp_path, capsys):
     code = main(["run", *argv, "--json", "--quiet", "--out", str(tmp_path / "loop.mcap")])
     report = json.loads(capsys.readouterr().out)
-    assert code == 0 and report["verdict"] == "ok"
+    assert code == 0 and report["verdict"] in spec(argv[0]).success_words
     assert set(report["envelope_limited_ticks"].values()) == {0}
 
 

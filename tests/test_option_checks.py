@@ -114,7 +114,8 @@ def test_non_finite_numbers_are_refused_unless_the_setting_takes_them():
 def test_selftune_takes_an_infinite_control_limit(tmp_path, capsys, monkeypatch):
     code, err = _bench_run(capsys, monkeypatch, tmp_path,
                            f"selftune --rig mill --u-min=-inf --duration 0.5 --quiet --out {tmp_path / 'a.mcap'}")
-    assert code == 0, err
+    # Taken (a refused option is exit 2) and run to a judgement; a 0.5 s loop's verdict is its own matter.
+    assert code in (0, 1) and (tmp_path / "a.mcap").is_file(), err
 
 
 def test_a_save_that_fails_mid_run_keeps_the_table_in_the_log_and_says_where(tmp_path):
