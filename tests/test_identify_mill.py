@@ -233,9 +233,10 @@ def test_cli_bad_input_exits_2_with_a_clear_message(argv, match, tmp_path, capsy
     assert code == 2 and match in capsys.readouterr().err
 
 
-@pytest.mark.parametrize("rig, argv, unit", [("mill", ["--amplitude", "2500"], "um"), ("robot", [], "rad")])
+@pytest.mark.parametrize("rig, argv, unit", [("mill", ["--amplitude", "2500"], "um"),
+                                             ("robot", ["--amplitude", "25"], "rad")])
 def test_a_test_outside_the_channel_is_refused_in_the_units_the_options_take(rig, argv, unit, tmp_path, capsys):
-    # The default ±25 suits the mill's µm, not a robot axis's rad: say so in the options' own units.
+    # ±25 suits the mill's µm, not a robot axis's rad: say so in the options' own units.
     code = main(["run", "identify", "--rig", rig, "--quiet", "--out", str(tmp_path / "x.mcap"), *argv])
     err = capsys.readouterr().err
-    assert code == 2 and f"± {argv[-1] if argv else 25} {unit}" in err and f"--amplitude in {unit}" in err
+    assert code == 2 and f"± {argv[-1]} {unit}" in err and f"--amplitude in {unit}" in err

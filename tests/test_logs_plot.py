@@ -152,6 +152,7 @@ def test_show_counts_every_procedures_samples(logs, capsys) -> None:
 def test_compare_shows_only_what_differs(logs, tmp_path, capsys) -> None:
     other = tmp_path / "learn-b.mcap"
     assert main(["run", *RUNS["learn"], "--gain", "0.5", "--seed", "1", "--out", str(other), "--quiet"]) in (0, 1)
+    capsys.readouterr()  # the run's own result block
     assert main(["logs", "compare", str(logs["learn"]), str(other), "--json"]) == 0
     doc = json.loads(capsys.readouterr().out)
     assert doc["run_differences"] == {"parameters.gain": {"a": [0.9], "b": [0.5]}}
