@@ -58,6 +58,12 @@ def _run(capsys, *argv: str) -> tuple[int, dict]:
     return code, json.loads(out)
 
 
+RIG_READY_S = 120.0
+"""How long a rig process may take to answer its first IDENTIFY, s: under user-mode Linux every
+system call is trapped, and the first process imports numpy, scipy and numba through hostfs
+(in one clean-clone CI run the first rig process did not answer within 20 s)."""
+
+
 def _raw_bus(*ids: int) -> can.BusABC:
     """A socket on vcan0 the kernel feeds only these standard IDs."""
     return can.Bus(interface="socketcan", channel=CHANNEL,
@@ -90,7 +96,7 @@ def _process(*argv: str) -> Iterator[subprocess.Popen]:
 @pytest.fixture(scope="module")
 def demo_rig() -> Iterator[str]:
     """``bench rig serve --rig demo --transport socketcan:vcan0 --node 1`` for the module; yields the node."""
-    with rig_process("demo", URL, node=1, seed=3):
+    with rig_process("demo", URL, node=1, seed=3, ready_timeout_s=RIG_READY_S):
         yield "1"
 
 
@@ -113,7 +119,7 @@ def test_learn_over_vcan0_lowers_the_peak_error_cycle_by_cycle(demo_rig, tmp_pat
 
 
 def test_identify_the_mill_over_vcan0(tmp_path, capsys):
-    with rig_process("mill", URL, node=4):
+    with rig_process("mill", URL, node=4, ready_timeout_s=RIG_READY_S):
         code, result = _run(capsys, "run", "identify", "--rig", "mill", "--transport", URL, "--node", "4",
                             "--register", "6", "--hold", "2", "--out", str(tmp_path / "identify.mcap"))
     assert code == 0 and result["verdict"] == "ok" and result["clock_hz"] == 100.0, result
@@ -234,7 +240,7 @@ def test_a_rig_killed_mid_run_is_detected_and_the_log_is_finished(tmp_path, caps
     log = tmp_path / "killed.mcap"
     outcome: dict = {}
     node = NodeIds(8)
-    with rig_process("demo", URL, node=8, seed=3) as rig, _raw_bus(node.dac) as dac_frames, \
+    with rig_process("demo", URL, node=8, seed=3, ready_timeout_s=RIG_READY_S) as rig, _raw_bus(node.dac) as dac_frames, \
             _raw_bus(node.command) as commands:
         def run() -> None:
             outcome["code"], outcome["result"] = _run(capsys, "run", "play", "--transport", URL, "--node", "8",
