@@ -46,6 +46,7 @@ from typing import Any
 import numpy as np
 
 from drivers.errors import ProfileError
+from drivers.textfile import read_text
 
 CODE_MIN, CODE_MAX = 0, 4095
 DAC_CHANNELS = 4
@@ -148,20 +149,9 @@ class RigProfile:
         """
         path = Path(path)
         where = f"{option} {path}"
+        text = read_text(path, where, "TOML profile", MAX_PROFILE_BYTES, error=ProfileError)
         try:
-            with open(path, "rb") as f:
-                raw = f.read(MAX_PROFILE_BYTES + 1)
-        except OSError as exc:
-            raise ProfileError(where, type(exc).__name__, f"a readable TOML profile ({exc.strerror})") from None
-        if len(raw) > MAX_PROFILE_BYTES:
-            raise ProfileError(where, f"more than {MAX_PROFILE_BYTES} bytes",
-                               f"a TOML profile of at most {MAX_PROFILE_BYTES} bytes")
-        try:
-            text = raw.decode("utf-8")
             data = tomllib.loads(text)
-        except UnicodeDecodeError as exc:  # TOML is UTF-8 by definition
-            raise ProfileError(where, f"byte 0x{raw[exc.start]:02x} at offset {exc.start}",
-                               "a UTF-8 TOML profile") from None
         except tomllib.TOMLDecodeError as exc:
             raise ProfileError(where, "TOMLDecodeError", f"a readable TOML file ({exc})") from None
         except RecursionError:  # tomllib descends one level per nested array or inline table

@@ -21,9 +21,12 @@ from drivers.errors import BadValue
 from logs.reader import RunReader
 from logs.verify import verify
 
+# --max-spoiled-pct 0: the slip spoils its whole cycle, so each log holds a repeated cycle too
+# (by default play and learn keep a cycle with a few spoiled samples marked).
 RUNS = {
-    "play": ["--rig", "demo", "--cycles", "200", "--fault", "mux-slip:tick=300"],
-    "learn": ["--rig", "robot", "--learn-cycles", "200", "--bounds", "0", "--fault", "mux-slip:tick=700"],
+    "play": ["--rig", "demo", "--cycles", "200", "--fault", "mux-slip:tick=300", "--max-spoiled-pct", "0"],
+    "learn": ["--rig", "robot", "--learn-cycles", "200", "--bounds", "0", "--fault", "mux-slip:tick=700",
+              "--max-spoiled-pct", "0"],
     "speedup": ["--rig", "robot", "--speedup-cycles", "200", "--R", "0.99", "--fault", "mux-slip:tick=700"],
     "selftune": ["--rig", "mill", "--duration", "100", "--fault", "mux-slip:tick=150"],
 }

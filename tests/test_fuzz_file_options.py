@@ -183,6 +183,10 @@ def test_a_param_that_makes_the_motion_too_long_is_refused(work):
 def test_an_empty_motion_is_refused_not_taken_for_the_default(work):
     err = io.StringIO()
     with contextlib.redirect_stderr(err):
-        assert main(["run", "play", "--motion", "", "--cycles", "1", "--quiet"]) == 2
-    assert err.getvalue().startswith("bench: error: --motion: got ''")
+        try:
+            code = main(["run", "play", "--motion", "", "--cycles", "1", "--quiet"])
+        except SystemExit as exc:  # refused by the option parser itself
+            code = exc.code
+    assert code == 2 and "--motion" in err.getvalue() and "Traceback" not in err.getvalue(), err.getvalue()
+    assert len(err.getvalue().strip().splitlines()) == 1
     assert not (work / "runs").exists()

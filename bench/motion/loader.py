@@ -58,6 +58,7 @@ from bench.motion.motion import UNIT_SCALE, UNITS, Motion, Segment
 from bench.motion.poly import CONDITIONS, MAX_DEGREE, end_state, solve_poly
 from drivers.errors import BadValue
 from drivers.profile import DAC_CHANNELS
+from drivers.textfile import read_text
 
 MOTIONS_DIR = Path(__file__).resolve().parent.parent / "motions"
 #: Named rest-to-rest laws: the conditions each imposes at both ends.
@@ -106,19 +107,9 @@ def read_toml(path: Path, option: str) -> dict[str, Any]:
     that is not TOML.
     """
     where = f"{option} {path}"
+    text = read_text(path, where, "TOML motion file", MAX_TOML_BYTES)
     try:
-        with open(path, "rb") as f:
-            raw = f.read(MAX_TOML_BYTES + 1)
-    except OSError as exc:
-        raise BadValue(where, type(exc).__name__, f"a readable TOML motion file ({exc.strerror})") from None
-    if len(raw) > MAX_TOML_BYTES:
-        raise BadValue(where, f"more than {MAX_TOML_BYTES} bytes",
-                       f"a TOML motion file of at most {MAX_TOML_BYTES} bytes")
-    try:
-        return tomllib.loads(raw.decode("utf-8"))
-    except UnicodeDecodeError as exc:
-        raise BadValue(where, f"byte 0x{raw[exc.start]:02x} at offset {exc.start}",
-                       "a UTF-8 TOML motion file") from None
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise BadValue(where, "TOMLDecodeError", f"a readable TOML motion file ({exc})") from None
     except RecursionError:  # tomllib descends one level per nested array or inline table

@@ -25,6 +25,7 @@ from bench.motion.motion import check_table_samples, max_table_samples
 from bench.procedures.base import Attachment
 from drivers.errors import BadValue
 from drivers.profile import RigProfile
+from drivers.textfile import read_text
 
 _CODE_BOUND = 2**31
 """Magnitude no code reaches (they are 12-bit): beyond it a value is not a code at all, and
@@ -120,18 +121,8 @@ def read_table_file(path: Path, option: str, profile: RigProfile) -> np.ndarray:
     where = f"{option} {path}"
     n_axes = len(profile.axes)
     max_bytes = max_table_samples(n_axes) * _BYTES_PER_ROW_AXIS * n_axes
-    try:
-        with open(path, "rb") as f:
-            raw = f.read(max_bytes + 1)
-    except OSError as exc:
-        raise BadValue(option, str(path), f"a readable table file ({exc.strerror})") from None
-    if len(raw) > max_bytes:
-        raise BadValue(where, f"more than {max_bytes} bytes",
-                       f"a table of at most {max_table_samples(n_axes)} rows (this machine's memory)")
-    try:
-        text = raw.decode("utf-8")
-    except UnicodeDecodeError as exc:
-        raise BadValue(where, f"byte 0x{raw[exc.start]:02x} at offset {exc.start}", "a UTF-8 CSV table") from None
+    text = read_text(path, where, "CSV table", max_bytes,
+                     too_big=f"a table of at most {max_table_samples(n_axes)} rows (this machine's memory)")
     table = parse_table(text, where)
     if table.shape[1] != n_axes:
         raise BadValue(f"{where} columns", table.shape[1], f"{n_axes}, one per axis of the rig")
