@@ -110,6 +110,7 @@ def test_cli_play_runs_the_default_motion_and_counts_the_plant_faults(capsys, tm
                        "--fault", "spike:tick=200", "--fault", "valve-stick:tick=30,ticks=10",
                        "--out", str(tmp_path / "play.mcap")]) == 0
     result = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
-    assert result["rig"] == "mill" and result["ticks"] == 802  # the spiked cycle was found and run again
+    # The spike spoils the few samples around it, not the cycle: kept with them marked bad (issue 24).
+    assert result["rig"] == "mill" and result["ticks"] == 401 and result["cycles_attempted"] == 1
     assert result["injected"]["valve-stick"] == 1
     assert result["faults"]["spike"]["detected"] == result["injected"]["spike"] == 1
