@@ -13,8 +13,13 @@ from tui.live_view import LiveView
 from tui.rig_panel import RigPanel
 
 
+GIVE_UP_S = 120.0
+"""Only catches a broken console (it never times anything): switching rigs opens a new embedded
+node and plant, which took over 30 s once in a clean-clone CI run on this 2-core machine."""
+
+
 async def until(pilot, condition, what: str) -> None:
-    give_up = time.monotonic() + 30
+    give_up = time.monotonic() + GIVE_UP_S
     while not condition():
         assert time.monotonic() < give_up, f"gave up waiting for {what}"
         await pilot.pause(0.02)
