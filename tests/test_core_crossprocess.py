@@ -70,6 +70,7 @@ def _vcan0_up() -> bool:
                                              "(needs: modprobe vcan; ip link add dev vcan0 type vcan; ip link set up vcan0)")
 def test_play_over_socketcan_vcan0(tmp_path, capsys):
     node = 2 + os.getpid() % 13  # a node id of its own, in case vcan0 is shared
-    with rig_process("demo", "socketcan:vcan0", node=node):
+    # Under user-mode Linux a rig process's first answer can take over 20 s (seen in CI).
+    with rig_process("demo", "socketcan:vcan0", node=node, ready_timeout_s=120.0):
         result = _play_against("socketcan:vcan0", tmp_path, capsys, ["--node", str(node)])
     assert result["verdict"] == "ok" and result["link"]["lost"] == 0
