@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
-import pytest
-
 import asyncio
 import time
+
+import pytest
 
 from textual.widgets import Input, Static
 
