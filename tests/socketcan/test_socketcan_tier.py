@@ -159,11 +159,11 @@ def test_a_candump_capture_of_a_run_decodes_frame_by_frame_against_the_dbc(demo_
     assert by_kind["Response"] == by_kind["Command"] > 0 and by_kind["Heartbeat"] > 0
 
 
-FLOOD = ["cangen", CHANNEL, "-I", f"{FOREIGN_ID:X}", "-L", "8", "-D", "r", "-g", "5", "-v"]
-"""cangen until stopped: another node's scan block, random data, 5 ms apart, each frame it
-sends printed (-v), so it says how many it sent. Under UML one guest vCPU carries the flood,
-the rig and the bench: at 2 ms apart, with the driver filtering in Python, the bench's 0.5 s
-command timeout ran out once in a clean-clone CI run."""
+FLOOD = ["cangen", CHANNEL, "-I", f"{FOREIGN_ID:X}", "-L", "8", "-D", "r", "-g", "2", "-v"]
+"""cangen until stopped: another node's scan block, random data, 2 ms apart (under UML about
+what the run itself sends: one guest vCPU carries the flood, the rig and the bench), each frame
+it sends printed (-v), so it says how many it sent. (At 5 ms apart cangen exited 1 on its
+SIGINT in a CI run, so the gap stays at 2 ms.)"""
 
 
 @pytest.mark.parametrize("query", ["", "?node=1"], ids=["filtered-in-python", "filtered-by-the-kernel"])
