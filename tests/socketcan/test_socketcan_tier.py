@@ -162,8 +162,8 @@ def test_a_candump_capture_of_a_run_decodes_frame_by_frame_against_the_dbc(demo_
 FLOOD = ["cangen", CHANNEL, "-I", f"{FOREIGN_ID:X}", "-L", "8", "-D", "r", "-g", "2", "-v"]
 """cangen until stopped: another node's scan block, random data, 2 ms apart (under UML about
 what the run itself sends: one guest vCPU carries the flood, the rig and the bench), each frame
-it sends printed (-v), so it says how many it sent. (At 5 ms apart cangen exited 1 on its
-SIGINT in a CI run, so the gap stays at 2 ms.)"""
+it sends printed (-v), so it says how many it sent. (Tried 5 ms apart: cangen then exited 1
+in both flood tests of a CI run, cause not found, so the gap stays at 2 ms.)"""
 
 
 @pytest.mark.parametrize("query", ["", "?node=1"], ids=["filtered-in-python", "filtered-by-the-kernel"])
