@@ -169,7 +169,7 @@ in both flood tests of a CI run, cause not found, so the gap stays at 2 ms.)"""
 @pytest.mark.parametrize("query", [
     pytest.param("", marks=pytest.mark.skip(
         reason="open: under user-mode Linux, filtering this flood in Python on the guest's one vCPU "
-               "left IDENTIFY/CLOCK_START unanswered past the bench's 0.5 s in 3 of 4 runs; the "
+               "left IDENTIFY/CLOCK_START unanswered past the bench's 0.5 s in 2 of 3 runs; the "
                "kernel-filtered case below carries the flood test")),
     "?node=1"], ids=["filtered-in-python", "filtered-by-the-kernel"])
 def test_a_run_survives_a_cangen_flood_of_another_nodes_frames(query, demo_rig, tmp_path, capsys):
