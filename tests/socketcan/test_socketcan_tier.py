@@ -162,8 +162,12 @@ def test_a_candump_capture_of_a_run_decodes_frame_by_frame_against_the_dbc(demo_
 FLOOD = ["cangen", CHANNEL, "-I", f"{FOREIGN_ID:X}", "-L", "8", "-D", "r", "-g", "2", "-v"]
 """cangen until stopped: another node's scan block, random data, 2 ms apart (under UML about
 what the run itself sends: one guest vCPU carries the flood, the rig and the bench), each frame
-it sends printed (-v), so it says how many it sent. (Tried 5 ms apart: cangen then exited 1
-in both flood tests of a CI run, cause not found, so the gap stays at 2 ms.)"""
+it sends printed (-v), so it says how many it sent."""
+
+CANGEN_STOPPED_IN_ITS_GAP = 1
+"""Debian's can-utils 2020.11 cangen returns 1, saying nothing, when the SIGINT that stops it lands
+in its gap's nanosleep (most of its time at -g 2): fixed upstream in 3342eb4 "cangen: Do not
+treat -EINTR as error" (v2023.03). A real failure of cangen prints its cause on stderr."""
 
 
 @pytest.mark.parametrize("query", [
@@ -192,13 +196,14 @@ def test_a_run_survives_a_cangen_flood_of_another_nodes_frames(query, demo_rig, 
             code, result = _run(capsys, "run", "play", "--transport", URL + query, "--node", demo_rig,
                                 "--cycles", "2", "--out", str(tmp_path / "flooded.mcap"))
             assert flood.poll() is None, "the flood ended before the run did"
-            flood.send_signal(signal.SIGINT)  # cangen stops at once and exits cleanly
+            flood.send_signal(signal.SIGINT)  # cangen stops at once
             printed, errors = flood.communicate(timeout=30)
         marker.send(end)
         counting.join(timeout=60)
     sent = len(printed.splitlines())
     print(f"flood: cangen sent {sent} frames of id {FOREIGN_ID:#x} on {CHANNEL} during the run, {len(seen)} seen")
-    assert flood.returncode == 0, errors.decode()
+    stopped_cleanly = flood.returncode == 0 or (flood.returncode == CANGEN_STOPPED_IN_ITS_GAP and not errors)
+    assert stopped_cleanly, f"cangen exited {flood.returncode}: {errors.decode()}"
     assert not counting.is_alive() and len(seen) == sent > 100
     assert code == 0 and result["verdict"] == "ok" and result["ticks"] == 502
     assert result["link"]["lost"] == result["link"]["bad_frames"] == 0
