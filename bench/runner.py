@@ -393,18 +393,18 @@ class Runner:
         sent = self._on_feedback_scale(command)
         if v.check_spikes:
             names = [adc.name for _, adc in self._axes]
-            # What the response should follow: a closed-loop command answers the feedback (a
-            # spike too), so only an open-loop table can excuse a jump.
-            seen, wanted, lead = feedback, (sent if plan.table is not None else None), 0
+            # What the response should follow. A closed-loop command answers the feedback (a
+            # spike too), so there only a command before the jump excuses it.
+            seen, wanted, lead = feedback, sent, 0
             if prior is not None:
                 lead, seen = 1, np.vstack([prior[1], feedback])
-                if wanted is not None:
-                    wanted = np.vstack([self._on_feedback_scale(np.asarray(prior[0])[None]), wanted])
+                wanted = np.vstack([self._on_feedback_scale(np.asarray(prior[0])[None]), wanted])
             found += [SpoiledCycle("spike", f"sensor spike on {names[axis]} at sample {max(row - lead, 0)}: its second "
                                             "difference is beyond what the axis can do and the cycle's noise",
                                    rows=_spike_rows(max(row - lead, 0), len(feedback)))
                       for row, axis in spike_samples(seen, self._spike_limits, v.spike_noise_factor, wanted,
-                                                     v.spike_command_gain, v.spike_command_deadband_codes)]
+                                                     v.spike_command_gain, v.spike_command_deadband_codes,
+                                                     causal=plan.table is None)]
         # A closed-loop command that missed its realtime tick changes the response as much as
         # a stick would if it were taken as sent: the node counts an overrun, drops the frame
         # and holds the code before for that tick. The driver knows such a command by the scan

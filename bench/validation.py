@@ -167,7 +167,7 @@ def spike_limits(profile: RigProfile, interval_s: float, options: ValidationOpti
 
 def spike_samples(feedback: np.ndarray, limits: np.ndarray, noise_factor: float = 8.0,
                   command: np.ndarray | None = None, command_gain: float = 4.0, command_deadband: float = 12.0,
-                  command_window: int = 10) -> list[tuple[int, int]]:
+                  command_window: int = 10, causal: bool = False) -> list[tuple[int, int]]:
     """Spikes in a cycle's feedback: ``(first sample, axis)`` per spike found.
 
     Args:
@@ -183,6 +183,11 @@ def spike_samples(feedback: np.ndarray, limits: np.ndarray, noise_factor: float 
         command_deadband: command second differences up to this many codes excuse nothing.
         command_window: samples either side over which the command's slope changes count
             (the loop's lag).
+        causal: for a closed loop, whose command answers its feedback (a spike too): only the
+            command's slope changes that can have caused the jump count, those of the feedback
+            row's own ticks and the one before (`_trailing_max`: a reference step the controller
+            kicks the axis to follow), not its answer a tick later. Not ``command_window``: over
+            ten ticks a closed loop's answers to its own noise would hide a spike.
 
     Returns:
         One entry per spike: second-difference outliers of one axis within 3 samples of each
@@ -203,7 +208,8 @@ def spike_samples(feedback: np.ndarray, limits: np.ndarray, noise_factor: float 
         c2 = np.abs(c[2:] - 2.0 * c[1:-1] + c[:-2])
         # Only slope changes beyond the dead band count: a learnt table carries a few codes of
         # learnt noise, which the loop smooths and in which a spike must not hide.
-        bound += command_gain * _running_max(np.maximum(c2 - command_deadband, 0.0), command_window)
+        excess = np.maximum(c2 - command_deadband, 0.0)
+        bound += command_gain * (_trailing_max(excess, 1) if causal else _running_max(excess, command_window))
     found = []
     for axis in range(y.shape[1]):
         rows = np.flatnonzero(np.abs(d2[:, axis]) > bound[:, axis])
@@ -217,6 +223,19 @@ def _running_max(x: np.ndarray, half: int) -> np.ndarray:
     """Max of ``x`` (n, m) over rows i−half..i+half, per column."""
     padded = np.pad(x, ((half, half), (0, 0)))
     windows = np.lib.stride_tricks.sliding_window_view(padded, 2 * half + 1, axis=0)
+    return windows.max(axis=-1)
+
+
+def _trailing_max(x: np.ndarray, window: int) -> np.ndarray:
+    """Max of the second differences ``x`` (n, m) over rows i−window..i, per column.
+
+    Row j spans samples j..j+2, and a sample's scan is taken after that tick's command is
+    applied: the command slope changes up to row i are those that can have moved the
+    feedback's row i, while a closed loop's answer to a jump at sample k (sent at k + 1) first
+    shows in row k − 1, after the row k − 2 that sees the jump.
+    """
+    padded = np.pad(x, ((window, 0), (0, 0)))
+    windows = np.lib.stride_tricks.sliding_window_view(padded, window + 1, axis=0)
     return windows.max(axis=-1)
 
 

@@ -75,6 +75,22 @@ def test_a_step_in_the_command_excuses_the_response_following_it_but_learnt_roug
     assert spike_samples(spiked, np.array([25.0, 25.0]), command=rough) == [(48, 0)]
 
 
+def test_in_a_closed_loop_only_a_command_before_the_jump_excuses_it():
+    """A closed loop's kick at a reference step moves the axis in the same sample (the scan follows
+    the tick's command); a sensor spike draws its answer one sample later, which excuses nothing."""
+    y, kicked = smooth_move(), smooth_move()
+    kicked[100:, 0] += 200  # the axis follows a 200-code kick within the sample
+    kick = np.zeros_like(y)
+    kick[100, 0], kick[101:, 0] = 1100, 200
+    assert spike_samples(kicked, np.array([25.0, 25.0]), command=kick, causal=True) == []
+    spiked = smooth_move()
+    spiked[100, 0] += 40  # a sensor spike at sample 100 ...
+    answer = np.zeros_like(y)
+    answer[101, 0] = -160  # ... answered by the controller at 101
+    assert spike_samples(spiked, np.array([25.0, 25.0]), command=answer, causal=False) == []
+    assert spike_samples(spiked, np.array([25.0, 25.0]), command=answer, causal=True) == [(98, 0)]
+
+
 def test_spike_input_of_the_wrong_shape_is_refused():
     with pytest.raises(BadValue, match="feedback shape"):
         spike_samples(np.zeros((10, 3)), np.array([25.0]))
@@ -262,8 +278,11 @@ def _valve_margins(tmp_path) -> list[float]:
                                   ("learn", "--rig", "mill", "--motion", "mill-square", "--segment", "high",
                                    "--learn-cycles", "8", "--bounds", "0"),
                                   ("speedup", "--rig", "robot", "--speedup-cycles", "6"),
-                                  ("selftune", "--rig", "mill", "--duration", "3")],
-                         ids=["learn-robot", "learn-demo", "learn-mill", "speedup-robot", "selftune-mill"])
+                                  ("selftune", "--rig", "mill", "--duration", "3"),
+                                  # an ARX(2, 1) design kicks the fast demo axis 200 codes in a sample
+                                  ("selftune", "--rig", "demo", "--na", "2", "--nb", "1", "--duration", "3")],
+                         ids=["learn-robot", "learn-demo", "learn-mill", "speedup-robot", "selftune-mill",
+                              "selftune-demo-kick"])
 def test_clean_tuning_runs_find_nothing(args, tmp_path):
     result = _run(*args, "--seed", "2", tmp_path=tmp_path)
     assert result["spoiled"] == {} and result["cycles_attempted"] == result["cycles"]

@@ -50,6 +50,11 @@ CASES = [
     # switch on only on convergence, with a tolerance the estimate never meets in 1 s
     ("selftune", "not-switched-on", ["--rig", "mill", "--duration", "1", "--settle-samples", "-1",
                                      "--converge-tol", "1e-9"]),
+    # the estimator frozen (--converge-tol 1e-2, no restarts), then at 1.5 s the valve degrades
+    # to 15 Hz, ζ 0.1 with twice the gain: the old controller bang-bangs between its limits
+    ("selftune", "unstable", ["--rig", "mill", "--seed", "0", "--duration", "4", "--converge-tol", "1e-2",
+                              "--error-floor", "1e6", "--fault",
+                              "plant-change:kgap=100,valve_wn_hz=15,valve_zeta=0.1,tick=300"]),
     ("mracs", "improved", ["--rig", "demo", "--plant-hz", "6.366,5", "--plant-zeta", "1,0.5"]),
     ("mracs", "unstable", ROBOT_25_MS),
     ("play", "ok", ["--rig", "demo", "--cycles", "1"]),
@@ -78,8 +83,7 @@ def test_every_declared_word_has_a_case():
     learn_words = {v.word for v in spec("learn").verdicts}
     declared = {(s.name, v.word) for s in specs() for v in s.verdicts
                 if not (s.name == "speedup" and v.word in learn_words)}  # speedup --learn ends as learn does
-    # selftune's unstable (a fitted pole outside the unit circle) has no rig case yet.
-    assert declared - reached == {("selftune", "unstable")}
+    assert declared <= reached, declared - reached
 
 
 def test_mracs_not_improved_when_the_controller_is_off():

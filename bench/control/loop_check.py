@@ -229,6 +229,48 @@ def off_design(measured: LoopFigures, designed: LoopFigures, tolerance: Toleranc
     return out
 
 
+@dataclass(frozen=True)
+class LimitCycle:
+    """How a control signal sat on its limits: the sign of a limit cycle.
+
+    A loop whose linear part is unstable cannot diverge on a rig whose command is bounded: the
+    command runs into one limit, then the other, and the loop oscillates at the size the
+    limits allow. A fit of r → y sees a bounded response there, so this is measured on u.
+
+    Attributes:
+        share_pct: samples with the control at either limit, % of those judged.
+        switches: times it went from one limit to the other (consecutive limit samples on
+            opposite sides).
+        samples: samples judged.
+    """
+
+    share_pct: float
+    switches: int
+    samples: int
+
+    def holds(self, share_pct: float = 10.0, switches: int = 10) -> bool:
+        """A limit cycle: at a limit in more than ``share_pct`` % of the samples, switching at least
+        ``switches`` times."""
+        return self.share_pct > share_pct and self.switches >= switches
+
+
+def limit_cycle(u: np.ndarray, u_min: float, u_max: float, within: float = 0.0) -> LimitCycle:
+    """`LimitCycle` figures of the control ``u`` against its limits ``u_min`` < ``u_max`` (same units).
+
+    ``within``: how close to a limit counts as at it (an actuator that applies whole DAC codes
+    applies a limit as the code nearest it: half a code's worth)."""
+    u = np.asarray(u, dtype=float)
+    if not u_min < u_max:
+        raise BadValue("control limits", (u_min, u_max), "u_min < u_max")
+    if not np.isfinite(u_max - u_min):  # an unbounded control has no limits to cycle between
+        return LimitCycle(share_pct=0.0, switches=0, samples=int(u.size))
+    close = within + 1e-9 * (u_max - u_min)
+    side = np.where(u >= u_max - close, 1, np.where(u <= u_min + close, -1, 0))
+    hits = side[side != 0]
+    return LimitCycle(share_pct=100.0 * hits.size / max(u.size, 1), switches=int(np.sum(hits[1:] != hits[:-1])),
+                      samples=int(u.size))
+
+
 def oscillation_figures(from_model: np.ndarray, interval_s: float, model_hz: float) -> dict[str, list[float] | float]:
     """Per axis: the RMS of ``from_model`` (response − model, codes) above twice the model's
     natural frequency ``model_hz``, and the growth of its peak from the motion's first third to

@@ -36,8 +36,8 @@ import numpy as np
 import scipy.signal
 
 from bench.control import SelfTuner, SelfTunerConfig, Tick, desired_poles, reference_waveform, step_figures
-from bench.control.loop_check import (Tolerance, design_loop, measure_loop, natural_frequency_and_damping,
-                                      off_design)
+from bench.control.loop_check import (Tolerance, design_loop, limit_cycle, measure_loop,
+                                      natural_frequency_and_damping, off_design)
 from bench.control.references import Reference
 from bench.procedures.base import Attachment, CycleData, CyclePlan
 from bench.procedures.inputs import LoopOptions, hold_codes, loop_axis
@@ -318,6 +318,13 @@ class Selftune:
                  "measured_closed_loop_poles": _pairs(measured.poles),
                  "measured_wn_zeta": list(natural_frequency_and_damping(measured.poles, self.fs)),
                  "design_wn_zeta": [cfg.wn, cfg.zeta], "tolerance": tolerance.as_dict()}
+        cycling = limit_cycle(self.u[start + 1: self.k], cfg.u_min, cfg.u_max, within=0.5 * code)
+        check["control_at_limits_pct"] = round(cycling.share_pct, 2)
+        check["control_limit_switches"] = cycling.switches
+        if cycling.holds(*_LIMIT_CYCLE):
+            return "unstable", (f"a limit cycle: the control at its limits in {cycling.share_pct:.1f} % of the "
+                                f"{cycling.samples} samples from {(start + 1) / self.fs:g} s, switching between them "
+                                f"{cycling.switches} times"), check
         if np.any(np.abs(measured.poles) >= 1.0):
             return "unstable", (f"measured closed-loop poles {np.round(measured.poles, 3).tolist()} on or outside "
                                 "the unit circle"), check
@@ -467,7 +474,7 @@ class SelftuneOptions(LoopOptions):
     nb: int = setting(_TUNER.nb, "B coefficients", group=_SELF_TUNER, min=1, max=10)
     nk: int = setting(_TUNER.nk, "input delay", unit="samples", group=_SELF_TUNER, min=1, max=20)
     wn: float = setting(_TUNER.wn, "desired natural frequency", unit="rad/s", group=_SELF_TUNER, min=0.001, max=1e5)
-    zeta: float = setting(_TUNER.zeta, "desired damping ratio", group=_SELF_TUNER, min=0, max=10)
+    zeta: float = setting(_TUNER.zeta, "desired damping ratio", group=_SELF_TUNER, above=0, max=10)
     lam: float = setting(_TUNER.lam, "RLS forgetting factor", group=_SELF_TUNER, min=0.5, max=1)
     p0: float = setting(_TUNER.p0, "initial and reset covariance", group=_SELF_TUNER, min=1e-9, max=1e12)
     plain_rls: bool = setting(False, "plain RLS instead of the UD-factorised form", group=_SELF_TUNER)
@@ -532,6 +539,11 @@ def build(options: SelftuneOptions, run: RunSettings, rig: RigSession) -> Selftu
 
 
 _TOLERANCE = Tolerance()
+_LIMIT_CYCLE = (10.0, 10)
+"""A limit cycle: the control at a limit in more than 10 % of the measured samples, switching
+sides at least 10 times. Default mill runs, seeds 0–2: 0–0.2 % and no switch; the same with the
+estimator frozen and the valve degraded at 1.5 s (``--converge-tol 1e-2 --error-floor 1e6 --fault
+plant-change:kgap=100,valve_wn_hz=15,valve_zeta=0.1,tick=300``): 20–34 % and 44–80 switches."""
 VERDICTS = (
     Verdict("on-design", True, "the real loop measured from the logged r and y, from the first reference step "
             "--evaluate-after s after switch-on, matches the design (ωn, ζ at the sample rate): overshoot within "
@@ -542,7 +554,9 @@ VERDICTS = (
     Verdict("off-design", False, "the loop switched on and is stable, but a measured figure is outside that "
             "tolerance (or there is no step to measure it on)"),
     Verdict("not-switched-on", False, "the tuner never switched the controller on"),
-    Verdict("unstable", False, "a fitted closed-loop pole on or outside the unit circle"),
+    Verdict("unstable", False, "a fitted closed-loop pole on or outside the unit circle, or a limit cycle: over "
+            f"the measured samples the control at its limits in more than {_LIMIT_CYCLE[0]:g} % of them, "
+            f"switching from one limit to the other at least {_LIMIT_CYCLE[1]} times"),
 )
 
 SPEC = ProcedureSpec("selftune", "pole-placement self-tuning control of a rig loop", "Groves ch. 4",

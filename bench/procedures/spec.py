@@ -43,7 +43,7 @@ class Setting:
         help: what it sets, in a phrase (no unit, range or default: those are added).
         unit: the unit of its value (``"s"``, ``"Hz"``, ``"codes"``), or "".
         min, max: inclusive bounds of a number (each number of a list), checked on parsing.
-        below: an exclusive upper bound, checked on parsing.
+        above, below: exclusive lower and upper bounds, checked on parsing.
         finite: a number must be finite (nan and ±inf are refused); False where an infinite
             value means something (``--u-min -inf``: no lower limit). nan is always refused.
         parse: text → value, raising `SettingError` (default: from the default's type).
@@ -61,6 +61,7 @@ class Setting:
     unit: str = ""
     min: float | None = None
     max: float | None = None
+    above: float | None = None
     below: float | None = None
     finite: bool = True
     parse: Callable[[str], Any] | None = None
@@ -122,7 +123,8 @@ class SettingField:
         """The help line: what it sets, the unit, the range and the default(s)."""
         s = self.setting
         text = s.help + (f", {s.unit}" if s.unit else "")
-        notes = [f"{sign} {_bound(bound)}" for sign, bound in (("≥", s.min), ("≤", s.max), ("<", s.below))
+        notes = [f"{sign} {_bound(bound)}" for sign, bound in (("≥", s.min), (">", s.above), ("≤", s.max),
+                                                                ("<", s.below))
                  if bound is not None]
         default = s.default_text if self.default is None else format_value(self.default)
         if default and not self.is_flag:
@@ -155,6 +157,8 @@ class SettingField:
             raise SettingError(f"expected at least {_bound(s.min)}, got {got}")
         if s.max is not None and number > s.max:
             raise SettingError(f"expected at most {_bound(s.max)}, got {got}")
+        if s.above is not None and number <= s.above:
+            raise SettingError(f"expected more than {_bound(s.above)}, got {got}")
         if s.below is not None and number >= s.below:
             raise SettingError(f"expected less than {_bound(s.below)}, got {got}")
 
