@@ -17,6 +17,7 @@ from bench.procedures import REGISTRY, spec, specs
 from drivers.errors import BadValue
 from drivers.profile import RigProfile
 from drivers.profiles import load_profile, shipped
+from logs.reader import RunReader
 from tui.options import option_fields
 
 # Only cycle caps: the procedure's own count where it has one, else the run's hard cap
@@ -77,3 +78,10 @@ def test_defaults_run_to_a_result_on_every_shipped_rig(rig, name, tmp_path, caps
     result = json.loads(out)
     assert result["verdict"] not in ("refused", "fault"), (result["verdict"], err)
     print(f"{rig} {name}: exit {code}, verdict {result['verdict']}, cycles {result['cycles']}")
+    # The error fields the console converts to units: per-axis numbers in the cycles logged.
+    with RunReader(tmp_path / "run.mcap") as reader:
+        summaries = reader.cycles()
+    fields, axes = spec(name).error_fields, len(load_profile(rig).axes)
+    reported = {k: c[k] for c in summaries for k in fields if k in c}
+    assert bool(reported) == bool(fields), f"none of {fields} in {name}'s cycles"
+    assert all(v is None or (isinstance(v, list) and len(v) == axes) for v in reported.values()), reported

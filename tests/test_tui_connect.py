@@ -23,13 +23,12 @@ node and plant, which took over 30 s once in a clean-clone CI run on this 2-core
 async def until(pilot, condition, what: str) -> None:
     give_up = time.monotonic() + GIVE_UP_S
     while not condition():
-        assert time.monotonic() < give_up, f"gave up waiting for {what}"
+        assert time.monotonic() < give_up, (f"gave up waiting for {what}: screen {type(pilot.app.screen).__name__}, "
+                                            f"rig {pilot.app.link.rig}, state {pilot.app.run_state}, notices "
+                                            f"{[n.message for n in pilot.app._notifications]}")
         await pilot.pause(0.02)
 
 
-@pytest.mark.skip(reason="open bug (issue 25): in the full suite the switch to robot never reports "
-                         "connected, even after 120 s (2 of 3 clean-clone CI runs); it passes alone "
-                         "(pytest tests/test_tui_connect.py). Cause not found yet.")
 def test_connect_dialog_moves_the_console_from_demo_to_robot():
     app = BenchConsole(rig="demo")
     seen = {}
@@ -46,8 +45,14 @@ def test_connect_dialog_moves_the_console_from_demo_to_robot():
             await pilot.click("#connect-ok")
             await pilot.pause()
             seen["error"] = str(app.screen.query_one("#connect-error", Static).render())
-            app.screen.query_one("#connect-rig", Input).value = "robot"
-            await pilot.click("#connect-ok")
+            # Enter in the field, not a click: the error line has just grown the dialog, and in
+            # the full suite's failures the second click never connected (the link was still
+            # the demo's at the give-up) — a click computed before the next layout may land
+            # where the button was. Enter does not depend on the layout.
+            field = app.screen.query_one("#connect-rig", Input)
+            field.value = "robot"
+            field.focus()
+            await pilot.press("enter")
             await until(pilot, connected("robot"), "robot to connect")
             seen["axes"] = [dac.name for dac, _ in app.query_one(LiveView).axes]
             app.action_show_procedure("selftune")

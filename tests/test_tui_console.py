@@ -340,3 +340,31 @@ def test_a_bad_placed_fault_refuses_the_run_and_writes_no_log(tmp_path):
     app = drive(script, faults=["drop:cycle=1,row=20,tiks=3"])
     assert app.last_result["verdict"] == "refused" and "tiks" in app.last_result["message"]
     assert not log.exists()
+
+
+def test_error_columns_are_in_volts_and_f9_turns_them_to_codes(tmp_path):
+    """The demo's 20 V over 4095 codes: peak_error in the cycle table and the convergence plot
+    follow the live traces' units; F9 shows the summary's codes."""
+    seen = {}
+
+    async def script(app: BenchConsole, pilot: Pilot) -> None:
+        await play_to_end(app, pilot, "the run to end", cycles="2", out=str(tmp_path / "units.mcap"))
+        await pilot.pause()
+        table = app.query_one(CycleTable)
+        column = table.keys.index("peak_error")
+        seen["volts"] = table.render().plain.splitlines()[0], table.cells(1)[column]
+        seen["title_volts"] = app.query_one("#convergence-plot").border_title
+        await pilot.press("f9")
+        seen["codes"] = table.render().plain.splitlines()[0], table.cells(1)[column]
+        seen["title_codes"] = app.query_one("#convergence-plot").border_title
+        seen["summary"] = table.summaries[1]["peak_error"]
+
+    drive(script)
+    codes = seen["summary"]
+    header, cell = seen["volts"]
+    assert "peak_error [V]" in header and "mean_error [V]" in header
+    assert [float(v) for v in cell.split()] == [float(f"{c * 20 / 4095:.4g}") for c in codes]
+    header, cell = seen["codes"]
+    assert "peak_error [codes]" in header and "cycle" in header and "[V]" not in header
+    assert [float(v) for v in cell.split()] == codes
+    assert seen["title_volts"] == "peak_error per cycle, V" and seen["title_codes"] == "peak_error per cycle, codes"

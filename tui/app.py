@@ -34,6 +34,7 @@ from drivers.errors import BadValue, BenchError
 from tui.connect import ConnectScreen
 from tui.convergence import ConvergenceView
 from tui.cycle_table import CycleTable
+from tui.units import ErrorUnits
 from tui.event_log import EventLog
 from tui.feed import Batch
 from tui.live_view import LiveView
@@ -296,8 +297,9 @@ class BenchConsole(App):
             return
         self.cycles_seen, self._samples, self.run_cycles = 0, None, []
         self.query_one(ResultsPanel).hide()
-        self.query_one(CycleTable).reset()
-        self.query_one(ConvergenceView).reset()
+        units = ErrorUnits.of(link.profile.axes, form.spec.error_fields, self.query_one(LiveView).in_units)
+        self.query_one(CycleTable).reset(units)
+        self.query_one(ConvergenceView).reset(units)
         own = {f.dest: values[f.dest] for f in form.fields if f.own}
         if link.start(RunRequest(form.spec, own, run)):
             self.run_state = "starting"
@@ -382,10 +384,13 @@ class BenchConsole(App):
         self._update_controls()
 
     def action_toggle_units(self) -> None:
-        """Draw the live traces in engineering units (the profile's calibrations) or in codes."""
+        """Live traces, error columns and the error per cycle in engineering units (the profile's
+        calibrations) or in codes."""
         live = self.query_one(LiveView)
         live.toggle_units()
-        self.notify("traces in " + ("engineering units" if live.in_units else "codes"))
+        self.query_one(CycleTable).show_units(live.in_units)
+        self.query_one(ConvergenceView).show_units(live.in_units)
+        self.notify("traces and errors in " + ("engineering units" if live.in_units else "codes"))
 
     def action_toggle_panels(self) -> None:
         """Show or fold the rig and motion panels (on a narrow screen they start folded)."""
@@ -426,7 +431,7 @@ class BenchConsole(App):
                             self.action_emergency_stop)
         yield SystemCommand("Connect to a rig…", "Change the rig profile or the transport (ctrl+o)",
                             self.action_connect)
-        yield SystemCommand("Units / codes", "Live traces in engineering units or in codes (F9)",
+        yield SystemCommand("Units / codes", "Live traces and errors in engineering units or in codes (F9)",
                             self.action_toggle_units)
         yield SystemCommand("Load motion", "Load the motion named in the motion panel", self.action_load_motion)
         for pace in PACES:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Mapping
+from dataclasses import replace
 from typing import Any
 
 from textual.app import ComposeResult
@@ -13,6 +14,7 @@ from tui.braille import Series
 from tui.cycle_table import format_value
 from tui.line_plot import LinePlot
 from tui.motion_panel import AXIS_STYLES
+from tui.units import ErrorUnits
 
 # The per-axis error field plotted, in order of preference: procedures report some of these.
 ERROR_KEYS = ("rms_error", "peak_error", "mean_error")
@@ -61,16 +63,19 @@ class ConvergenceView(Vertical):
         self.key: str | None = None
         """The summary field plotted."""
         self.history: list[list[float]] = []
-        """That field of every valid cycle so far, per axis."""
+        """That field of every valid cycle so far, per axis, as reported (codes for an error)."""
+        self.units = ErrorUnits()
+        """How an error field is drawn: in the axes' units or in codes."""
 
     def compose(self) -> ComposeResult:
         """The convergence plot and the model line."""
         yield LinePlot("error per cycle", "no valid cycle yet", id="convergence-plot")
         yield Static("", id="model")
 
-    def reset(self) -> None:
-        """Forget the previous run."""
+    def reset(self, units: ErrorUnits | None = None) -> None:
+        """Forget the previous run (the next one's error fields and units are ``units``)."""
         self.key, self.history = None, []
+        self.units = units or self.units
         self.query_one("#convergence-plot", LinePlot).plot([])
         self.query_one("#model", Static).update("")
 
@@ -93,10 +98,16 @@ class ConvergenceView(Vertical):
         if not self.history:
             return
         plot = self.query_one("#convergence-plot", LinePlot)
-        plot.border_title = f"{self.key} per cycle"
-        columns = list(zip(*self.history))
+        unit = self.units.label(self.key) if self.key else ""
+        plot.border_title = f"{self.key} per cycle" + (f", {unit}" if unit else "")
+        columns = list(zip(*(self.units.shown(self.key, row) for row in self.history)))
         plot.plot([Series(self.axes[j] if j < len(self.axes) else f"axis {j}", col, AXIS_STYLES[j % len(AXIS_STYLES)])
                    for j, col in enumerate(columns)])
+
+    def show_units(self, in_units: bool) -> None:
+        """Draw an error field in the axes' units (True) or in codes."""
+        self.units = replace(self.units, in_units=in_units)
+        self.redraw()
 
     def show_model(self, message: Mapping[str, Any]) -> None:
         """Show the newest model estimate's fields (coefficients, covariance trace …)."""

@@ -10,12 +10,15 @@ back through the run (the full record is the log's ``/bench/cycle``).
 from __future__ import annotations
 
 from collections.abc import Mapping
+from dataclasses import replace
 from typing import Any
 
 from rich.console import RenderableType
 from rich.text import Text
 from textual.binding import Binding
 from textual.widget import Widget
+
+from tui.units import ErrorUnits
 
 _FIRST = ("cycle", "verdict", "ticks")
 _SKIPPED = {"first_tick", "t", "faults"}
@@ -32,7 +35,11 @@ def format_value(value: Any) -> str:
 
 
 class CycleTable(Widget, can_focus=True):
-    """The cycles of the current run; columns appear as the procedure reports new fields."""
+    """The cycles of the current run; columns appear as the procedure reports new fields.
+
+    Tracking-error columns (the procedure's ``error_fields``) are in the axes' units or in
+    codes, as `units` says; the header names the unit.
+    """
 
     DEFAULT_CSS = """
     CycleTable { height: 1fr; border: round $panel-lighten-2; text-wrap: nowrap; text-overflow: ellipsis; }
@@ -52,19 +59,22 @@ class CycleTable(Widget, can_focus=True):
         self.border_title = "cycles"
         self.keys: list[str] = []
         """The summary fields shown, in column order."""
-        self.rows: list[list[str]] = []
-        """Every cycle's cells, in order."""
+        self.summaries: list[Mapping[str, Any]] = []
+        """Every cycle's summary, in order."""
+        self.units = ErrorUnits()
+        """How the error columns are shown."""
         self.last_row: int | None = None
         """Index of the bottom row shown, or None to follow the newest."""
 
     @property
     def row_count(self) -> int:
         """Cycles in the table."""
-        return len(self.rows)
+        return len(self.summaries)
 
-    def reset(self) -> None:
-        """Empty the table for a new run."""
-        self.keys, self.rows, self.last_row = [], [], None
+    def reset(self, units: ErrorUnits | None = None) -> None:
+        """Empty the table for a new run (whose error fields and units are ``units``)."""
+        self.keys, self.summaries, self.last_row = [], [], None
+        self.units = units or self.units
         self._show_range()
         self.refresh()
 
@@ -73,21 +83,31 @@ class CycleTable(Widget, can_focus=True):
         for summary in summaries:
             self.keys += [k for k in dict.fromkeys((*_FIRST, *summary)) if k not in self.keys
                           and k not in _SKIPPED and not k.startswith("_")]
-            self.rows.append([format_value(summary.get(k, "")) for k in self.keys])
+            self.summaries.append(summary)
         if summaries:
             self._show_range()
             self.refresh()
 
+    def show_units(self, in_units: bool) -> None:
+        """Error columns in the axes' units (True) or in codes."""
+        self.units = replace(self.units, in_units=in_units)
+        self.refresh()
+
+    def cells(self, index: int) -> list[str]:
+        """The cells of cycle ``index`` as shown, one per column."""
+        summary = self.summaries[index]
+        return [format_value(self.units.shown(k, summary.get(k, ""))) for k in self.keys]
+
     def action_scroll_rows(self, delta: int) -> None:
         """Scroll by ``delta`` rows; scrolling past the newest follows new cycles again."""
-        newest = len(self.rows) - 1
+        newest = len(self.summaries) - 1
         bottom = (newest if self.last_row is None else self.last_row) + delta
         self.last_row = None if bottom >= newest else max(bottom, min(self._visible_rows() - 1, newest))
         self._show_range()
         self.refresh()
 
     def _window(self) -> tuple[int, int]:
-        stop = len(self.rows) if self.last_row is None else self.last_row + 1
+        stop = len(self.summaries) if self.last_row is None else self.last_row + 1
         return max(stop - self._visible_rows(), 0), stop
 
     def on_resize(self) -> None:
@@ -96,7 +116,7 @@ class CycleTable(Widget, can_focus=True):
 
     def _show_range(self) -> None:
         start, stop = self._window()
-        self.border_subtitle = f"{start + 1}–{stop} of {len(self.rows)}" if self.rows else ""
+        self.border_subtitle = f"{start + 1}–{stop} of {len(self.summaries)}" if self.summaries else ""
 
     def _visible_rows(self) -> int:
         return max(self.content_size.height - 1, 1)  # one line for the header
@@ -110,10 +130,11 @@ class CycleTable(Widget, can_focus=True):
         if not self.keys:
             return Text("no cycles yet", style="dim")
         start, stop = self._window()
-        shown = [row + [""] * (len(self.keys) - len(row)) for row in self.rows[start:stop]]
-        widths = [max(len(key), *(len(row[i]) for row in shown)) for i, key in enumerate(self.keys)]
+        shown = [self.cells(i) for i in range(start, stop)]
+        headers = [f"{key} [{unit}]" if (unit := self.units.label(key)) else key for key in self.keys]
+        widths = [max(len(header), *(len(row[i]) for row in shown)) for i, header in enumerate(headers)]
         verdict = self.keys.index("verdict")
-        text = Text("  ".join(key.ljust(w) for key, w in zip(self.keys, widths)), style="bold", no_wrap=True)
+        text = Text("  ".join(header.ljust(w) for header, w in zip(headers, widths)), style="bold", no_wrap=True)
         for row in shown:
             line = "  ".join(cell.ljust(w) for cell, w in zip(row, widths))
             text.append("\n").append(line, style=_VERDICT_STYLES.get(row[verdict], ""))

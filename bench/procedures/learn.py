@@ -447,6 +447,8 @@ VERDICTS = (
 )
 """Learn's verdicts (shared by ``speedup --learn``, whose learning phase ends with one of them)."""
 
+LEARN_ERROR_FIELDS = ("peak_error", "mean_error", "peak_error_tuned_window", "peak_error_whole_cycle")
+"""learn's per-cycle tracking errors, feedback codes per axis (speedup's learning phase reports them too)."""
 FIGURES = (Figure("final_peak_error_tuned_window", "final peak |error|, tuned window", "codes"),
            Figure("final_peak_error_whole_cycle", "final peak |error|, whole cycle", "codes"),
            Figure("final_mean_error", "final mean |error|, tuned window", "codes"),
@@ -454,4 +456,5 @@ FIGURES = (Figure("final_peak_error_tuned_window", "final peak |error|, tuned wi
            Figure("updates", "learning updates"))
 
 SPEC = ProcedureSpec("learn", "self-learning tuning of the command for tracking accuracy", "Vernon ch. 6",
-                     LearnOptions, build, saves="save_table", verdicts=VERDICTS, figures=FIGURES)
+                     LearnOptions, build, saves="save_table", verdicts=VERDICTS, figures=FIGURES,
+                     error_fields=LEARN_ERROR_FIELDS)

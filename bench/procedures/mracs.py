@@ -288,6 +288,8 @@ VERDICTS = (
 
 SPEC = ProcedureSpec("mracs", "model-reference adaptive control with model-based tuned commands", "Vernon ch. 7",
                      MracsOptions, build, run_defaults={"interval": _CONTROL.interval_s}, verdicts=VERDICTS,
+                     error_fields=("peak_error", "mean_error", "tuned_peak_error", "untuned_peak_error",
+                                   "model_peak_error", "late_peak_from_model", "oscillation_rms"),
                      figures=(Figure("tuned_peak_error", "peak |error|, tuned segments", "codes"),
                               Figure("untuned_peak_error", "peak |error|, untuned moves", "codes"),
                               Figure("model_peak_error", "peak |response − model|", "codes"),

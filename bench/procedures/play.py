@@ -211,6 +211,7 @@ table, which records what it achieved, can be off track."""
 
 SPEC = ProcedureSpec("play", "send the same command table every cycle and record the response", "",
                      PlayOptions, build, verdicts=VERDICTS,
+                     error_fields=("peak_error", "mean_error", "approach_peak_error", "peak_error_tuned_window"),
                      figures=(Figure("judged_against", "judged against"),
                               Figure("peak_error", "peak |error| against the motion, after the approach", "codes"),
                               Figure("mean_error", "mean |error|, after the approach", "codes"),

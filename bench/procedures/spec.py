@@ -380,6 +380,8 @@ class ProcedureSpec:
         verdicts: every verdict word its result can give, with its criterion (the runner's
             own outcomes, `RUNNER_VERDICTS`, come on top); `FINISHED` when it declares none.
         figures: the key figures of its result, printed after a run.
+        error_fields: fields of its per-cycle summary that are tracking errors in feedback
+            codes, one number per axis (the console shows them in the axes' units too).
     """
 
     name: str
@@ -392,6 +394,7 @@ class ProcedureSpec:
     saves: str | None = None
     verdicts: tuple[Verdict, ...] = FINISHED
     figures: tuple[Figure, ...] = ()
+    error_fields: tuple[str, ...] = ()
 
     @property
     def help(self) -> str:

@@ -21,6 +21,7 @@ import numpy as np
 from bench.motion import SampledMotion, equal_demand_durations, feasibility, geometric_durations
 from bench.procedures.base import Attachment, CycleData, CyclePlan
 from bench.procedures.inputs import load_sampled_motion, motion_attachment, motion_facts
+from bench.procedures.learn import LEARN_ERROR_FIELDS
 from bench.procedures.learn import VERDICTS as LEARN_VERDICTS
 from bench.procedures.learn import Learn, LearningOptions, LearnSettings, TrackingEnvelopeExceeded
 from bench.procedures.learning import per_axis
@@ -330,6 +331,7 @@ VERDICTS = (
 
 SPEC = ProcedureSpec("speedup", "shorten a segment cycle by cycle until the actuators saturate", "Vernon ch. 8",
                      SpeedupOptions, build, saves="save_table", verdicts=VERDICTS,
+                     error_fields=("sp1", "sp2", *LEARN_ERROR_FIELDS),
                      figures=(Figure("chosen_duration", "chosen duration", "s"),
                               Figure("stop_reason", "search stopped"),
                               Figure("durations", "durations tried", "s"),
