@@ -316,17 +316,19 @@ def export(reader: RunReader, fmt: str, out_dir: str | Path) -> list[str]:
 
     Args:
         fmt: ``"csv"`` or ``"npz"``.
-        out_dir: the directory to write into (created).
+        out_dir: the directory to write into (created; the folder it is in must exist).
 
     Raises:
-        BadValue: an unknown format, or ``out_dir`` is an existing file.
+        BadValue: an unknown format, ``out_dir`` is an existing file, or its folder does not exist.
     """
     if fmt not in ("csv", "npz"):
         raise BadValue("--format", fmt, "csv or npz")
     out = Path(out_dir)
     if out.exists() and not out.is_dir():
         raise BadValue("--out", str(out), "a directory to write into (this is a file)")
-    out.mkdir(parents=True, exist_ok=True)
+    if not out.parent.is_dir():  # a typo must not grow directory trees
+        raise BadValue("--out", str(out), f"a directory in an existing folder ({out.parent} does not exist)")
+    out.mkdir(exist_ok=True)
     samples = reader.messages(TOPIC_SAMPLE)
     cycle_rows = reader.cycles()
     traces = reader.messages(TOPIC_TRACE)

@@ -66,3 +66,13 @@ def test_a_node_id_that_is_no_integer_is_refused_by_the_parser(capsys):
     with pytest.raises(SystemExit) as exit_:
         main(["dbc", "--node", "x"])
     assert exit_.value.code == 2 and "--node" in capsys.readouterr().err
+
+
+def test_dbc_json_lists_the_nodes_messages_with_their_frame_ids(capsys):
+    assert main(["dbc", "--node", "3", "--json"]) == 0
+    listed = json.loads(capsys.readouterr().out)
+    ids = NodeIds(3)
+    by_name = {m["name"]: m for m in listed["messages"]}
+    assert listed["node"] == 3 and listed["file"] is None
+    assert by_name["Heartbeat"]["frame_id"] == ids.heartbeat and by_name["Command"]["frame_id"] == ids.command
+    assert "State" in by_name["Heartbeat"]["signals"]

@@ -78,6 +78,35 @@ def test_an_output_path_needs_an_existing_folder_and_is_never_a_folder(option, t
     assert list(tmp_path.rglob("*.mcap")) == [] and list(tmp_path.rglob("*.partial")) == []
 
 
+# Every other command that writes a file: the option, and the command line before it.
+OTHER_OUTPUTS = [("--out", "dbc"), ("--out", "motion plot demo"), ("--out", "motion show demo"),
+                 ("--fault-record", "rig serve --transport virtual:never-served")]
+
+
+@pytest.mark.parametrize("option, command", OTHER_OUTPUTS, ids=[" ".join(c.split()[:2]) for _, c in OTHER_OUTPUTS])
+def test_every_command_refuses_an_output_in_a_missing_folder_or_a_folder(option, command, tmp_path, capsys,
+                                                                        monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    for target, says in ((tmp_path / "typo" / "x.png", f"{tmp_path / 'typo'} does not exist"),
+                         (tmp_path, "not a folder")):
+        try:
+            code = main([*command.split(), option, str(target)])
+        except SystemExit as exc:  # argparse refused it
+            code = exc.code
+        err = capsys.readouterr().err
+        assert code == 2 and option in err and says in err and "Traceback" not in err, err
+    assert list(tmp_path.iterdir()) == []  # nothing written, no tree made
+
+
+def test_logs_export_makes_its_folder_but_not_a_tree(tmp_path, capsys):
+    log = tmp_path / "run.mcap"
+    assert main(["run", "play", "--cycles", "1", "--quiet", "--out", str(log)]) == 0
+    assert main(["logs", "export", str(log), "--out", str(tmp_path / "typo" / "csv")]) == 2
+    assert "typo does not exist" in capsys.readouterr().err and not (tmp_path / "typo").exists()
+    assert main(["logs", "export", str(log), "--out", str(tmp_path / "csv")]) == 0
+    assert (tmp_path / "csv" / "samples.csv").is_file()
+
+
 def test_a_folder_as_save_model_is_refused_before_the_test(tmp_path, capsys, monkeypatch):
     code, err = _bench_run(capsys, monkeypatch, tmp_path, f"identify --rig mill --save-model {tmp_path}")
     assert code == 2 and "--save-model" in err and list(tmp_path.rglob("*.mcap")) == []

@@ -14,7 +14,11 @@ import json
 import math
 import sys
 import time
+from pathlib import Path
 from typing import Any
+
+from bench.files import check_output_path
+from drivers.errors import BadValue
 
 DEFAULT_INTERVAL_S = 0.01
 
@@ -27,7 +31,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 
     def motion_args(p: argparse.ArgumentParser, png_required: bool = False) -> None:
         p.add_argument("motion", metavar="MOTION", help="a shipped motion name or a path to a .toml file")
-        p.add_argument("--out", required=png_required, metavar="PNG",
+        p.add_argument("--out", required=png_required, metavar="PNG", type=_png_path,
                        help="write a PNG of position, velocity and acceleration per axis here")
         p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                        help="set a parameter the motion declares (repeatable)")
@@ -53,7 +57,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     study.add_argument("--period-step", type=float, default=0.1, metavar="DP", help="period ratio step (0.1)")
     study.add_argument("--sampling", default="16,32,64,128,256,inf", metavar="LIST",
                        help="sampling ratios (samples per motion), comma-separated; inf = continuous")
-    study.add_argument("--out", metavar="PNG", help="also write the curves as a PNG")
+    study.add_argument("--out", metavar="PNG", type=_png_path, help="also write the curves as a PNG")
     study.add_argument("--json", action="store_true", help="machine-readable output")
     study.set_defaults(func=_study)
 
@@ -182,6 +186,15 @@ def _plot(args: argparse.Namespace) -> int:
     return 0
 
 
+def _png_path(text: str) -> str:
+    """``--out``: a file that can be written, checked before any work (the PNG goes to exactly it)."""
+    try:
+        check_output_path("--out", Path(text))
+    except BadValue as exc:
+        raise argparse.ArgumentTypeError(str(exc).removeprefix("--out: ")) from None
+    return text
+
+
 def _write_plot(motion: Any, sampled: Any, out: str) -> None:
     import matplotlib
 
@@ -209,7 +222,7 @@ def _write_plot(motion: Any, sampled: Any, out: str) -> None:
         grid[2][j].set_xlabel("t [s]")
     fig.suptitle(f"{motion.name} at {sampled.interval_s * 1e3:g} ms (tuned segments shaded)")
     fig.tight_layout()
-    fig.savefig(out, dpi=110)
+    fig.savefig(out, dpi=110, format="png")  # to exactly that path: no ".png" added
     plt.close(fig)
 
 
@@ -283,5 +296,5 @@ def _plot_study(result: Any, labels: list[str], out: str) -> None:
     axes[0][-1].legend(fontsize=8)
     fig.suptitle("Sampled laws driving an undamped mass-spring (Vernon ch. 5.5.3)")
     fig.tight_layout()
-    fig.savefig(out, dpi=110)
+    fig.savefig(out, dpi=110, format="png")  # to exactly that path: no ".png" added
     plt.close(fig)

@@ -12,7 +12,7 @@ from typing import TYPE_CHECKING, Any
 
 import drivers
 from bench.cli.options import add_settings
-from bench.files import write_atomically
+from bench.files import check_output_path, write_atomically
 from bench.procedures.spec import fields_of
 from bench.start import RunSettings
 from drivers.errors import BadValue
@@ -48,10 +48,15 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                        help="at a clean stop (SIGINT/SIGTERM), write as JSON what the node injected and the scan "
                             "ticks each reading fault spoiled since the clock last started: the ground truth to "
                             "check a bench run's log against")
+    serve.add_argument("--json", action="store_true",
+                       help="also say it on stdout as JSON lines: {\"serving\": …} once ready (rig, node, url), "
+                            "{\"stopped\": …} at the end (tick, faults fired)")
     serve.set_defaults(func=_serve)
 
 
 def _serve(args: argparse.Namespace) -> int:
+    if args.fault_record is not None:
+        check_output_path("--fault-record", args.fault_record)
     faces = [name for name in ("transport", "gpib", "slcan") if getattr(args, name) is not None]
     if len(faces) != 1:
         raise BadValue("bench rig serve", " and ".join(f"--{name}" for name in faces) or "neither",
@@ -77,9 +82,11 @@ def _serve(args: argparse.Namespace) -> int:
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
-    print(f"serving rig {profile.name!r} as node {args.node} on {where}", file=sys.stderr, flush=True)
+    _say(args, f"serving rig {profile.name!r} as node {args.node} on {where}",
+         {"serving": {"rig": profile.name, "node": args.node, "url": where}})
     node.serve(stop)
-    print(f"stopped at tick {node.tick}; faults fired {node.fault_counts()}", file=sys.stderr)
+    _say(args, f"stopped at tick {node.tick}; faults fired {node.fault_counts()}",
+         {"stopped": {"tick": node.tick, "faults_fired": node.fault_counts()}})
     if args.fault_record is not None:
         _write_record(args.fault_record, fault_record(node, args.fault, args.seed))
     return 0
@@ -105,13 +112,23 @@ def _serve_gpib(args: argparse.Namespace) -> int:
     with GpibServer({args.gpib_addr: rig}) as server:
         for face in args.gpib:
             where = server.open_pty() if face == "pty" else f"socket://127.0.0.1:{server.open_tcp(int(face[4:]))}"
-            print(f"serving rig {profile.name!r} at GPIB address {args.gpib_addr} "
-                  f"on gpib:{where}?addr={args.gpib_addr}", file=sys.stderr, flush=True)
+            url = f"gpib:{where}?addr={args.gpib_addr}"
+            _say(args, f"serving rig {profile.name!r} at GPIB address {args.gpib_addr} on {url}",
+                 {"serving": {"rig": profile.name, "node": args.node, "url": url}})
         server.serve(stop)
-        print(f"stopped at tick {rig.node.tick}; faults fired {rig.node.fault_counts()}", file=sys.stderr)
+        _say(args, f"stopped at tick {rig.node.tick}; faults fired {rig.node.fault_counts()}",
+             {"stopped": {"tick": rig.node.tick, "faults_fired": rig.node.fault_counts()}})
     if args.fault_record is not None:
         _write_record(args.fault_record, fault_record(rig.node, args.fault, args.seed))
     return 0
+
+
+def _say(args: argparse.Namespace, line: str, record: dict[str, Any]) -> None:
+    """A line for the operator on stderr (where scripts have always read the URL), and with
+    ``--json`` the same as a JSON line on stdout."""
+    print(line, file=sys.stderr, flush=True)
+    if args.json:
+        print(json.dumps(record), flush=True)
 
 
 def fault_record(node: RigNode, faults: list[str], seed: int) -> dict[str, Any]:
