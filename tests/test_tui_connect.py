@@ -45,10 +45,10 @@ def test_connect_dialog_moves_the_console_from_demo_to_robot():
             await pilot.click("#connect-ok")
             await pilot.pause()
             seen["error"] = str(app.screen.query_one("#connect-error", Static).render())
-            # Enter in the field, not a click: the error line has just grown the dialog, and in
-            # the full suite's failures the second click never connected (the link was still
-            # the demo's at the give-up) — a click computed before the next layout may land
-            # where the button was. Enter does not depend on the layout.
+            # Enter in the field, not a second click: Textual's Button ignores a click during
+            # the 0.2 s press effect of the one before (`-active`), so on a quick run the second
+            # click did nothing and the dialog stayed up with the first error (this test's
+            # failures in the full suite, seen with the screen and the button's state printed).
             field = app.screen.query_one("#connect-rig", Input)
             field.value = "robot"
             field.focus()
