@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 import scipy.signal
 
-from bench.control.loop_check import design_loop, limit_cycle, measure_loop, natural_frequency_and_damping
+from bench.control.loop_check import (design_loop, late_in_level, limit_cycle, measure_loop,
+                                      natural_frequency_and_damping)
 from bench.control.poleplace import desired_poles
 
 FS = 200.0
@@ -45,6 +46,19 @@ def test_an_unstable_loop_held_by_its_limits_is_a_limit_cycle():
     cycling, calm = limit_cycle(relay_loop(40.0), -5.0, 5.0), limit_cycle(relay_loop(1.0), -5.0, 5.0)
     assert cycling.holds() and cycling.share_pct > 50 and cycling.switches > 50
     assert not calm.holds() and calm.switches == 0
+
+
+def test_saturating_on_a_step_or_staying_on_a_limit_is_no_limit_cycle():
+    """A big step pins u at one limit while the loop catches up, or for good when the reference
+    is beyond reach: it never swings between the limits while the reference holds."""
+    r = square(400, 40)
+    levels = late_in_level(r)
+    assert levels[:10].tolist() == [-1] * 10 and levels[10:20].tolist() == [0] * 10 and levels[20] == -1
+    catching_up = np.where(np.arange(400) % 20 < 5, np.sign(r) * 5.0, 0.5 * np.sign(r))
+    pinned = np.sign(r) * 5.0
+    for u in (catching_up, pinned):
+        assert not limit_cycle(u, -5.0, 5.0, levels=levels).holds()
+    assert limit_cycle(pinned, -5.0, 5.0, levels=levels).switches == 0
 
 
 def test_a_limit_applied_as_the_nearest_code_counts_within_half_a_code():

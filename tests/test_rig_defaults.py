@@ -85,3 +85,17 @@ def test_defaults_run_to_a_result_on_every_shipped_rig(rig, name, tmp_path, caps
     reported = {k: c[k] for c in summaries for k in fields if k in c}
     assert bool(reported) == bool(fields), f"none of {fields} in {name}'s cycles"
     assert all(v is None or (isinstance(v, list) and len(v) == axes) for v in reported.values()), reported
+
+
+def test_help_after_rig_shows_that_rigs_defaults(capsys):
+    """`bench run selftune --rig robot --help`: the robot profile's amplitude, not the declared 10."""
+    shown = {}
+    for rig in ("robot", None):
+        with pytest.raises(SystemExit) as exit_:
+            main(["run", "selftune", *(["--rig", rig] if rig else []), "--help"])
+        assert exit_.value.code == 0
+        text = " ".join(capsys.readouterr().out.split())  # argparse wraps the help lines
+        shown[rig] = text.split("--amplitude AMPLITUDE ", 2)[-1].split(")", 1)[0]
+        assert f"on rig '{rig or 'demo'}'" in text
+    assert shown["robot"].endswith("default 0.05")
+    assert shown[None].endswith("default 0.5")  # the demo rig is the default rig

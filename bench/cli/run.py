@@ -14,6 +14,7 @@ import argparse
 import json
 import signal
 import sys
+import textwrap
 import threading
 from typing import Any
 
@@ -22,6 +23,9 @@ from bench.procedures import specs
 from bench.procedures.spec import RUNNER_VERDICTS, ProcedureSpec, fields_of, format_value
 from bench.runner import RunState
 from bench.start import RunSettings, check_run_settings, open_run_rig, run_settings, start_run
+from drivers.errors import BadValue
+from drivers.profile import RigProfile
+from drivers.profiles import load_profile
 
 
 def add_common(p: argparse.ArgumentParser, spec: ProcedureSpec) -> None:
@@ -40,10 +44,47 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     procs = run.add_subparsers(dest="procedure", metavar="PROCEDURE", required=True, parser_class=OneLineErrors)
     for spec in specs():
         p = procs.add_parser(spec.name, help=spec.help, description=spec.help, epilog=spec.verdict_help(),
-                             formatter_class=argparse.RawDescriptionHelpFormatter)
-        add_settings(p, spec.fields())
-        add_common(p, spec)
+                             formatter_class=argparse.RawDescriptionHelpFormatter, add_help=False)
+        _add_options(p, spec)
         p.set_defaults(func=lambda args, spec=spec: execute(args, spec))
+
+
+def _add_options(p: argparse.ArgumentParser, spec: ProcedureSpec, profile: RigProfile | None = None) -> None:
+    """``-h`` and the options of ``bench run NAME``, their help giving ``profile``'s defaults."""
+    p.add_argument("-h", "--help", action=_RigHelp, spec=spec,
+                   help="show this help with the defaults on the rig given by --rig before it (the demo's "
+                        "without) and exit")
+    add_settings(p, spec.fields(), spec.defaults_on(profile) if profile is not None else None)
+    add_common(p, spec)
+
+
+class _RigHelp(argparse.Action):
+    """``bench run NAME --rig robot --help``: the help with the robot profile's defaults.
+
+    The rig's ``[defaults.NAME]`` table changes the procedure's defaults, and argparse has
+    read ``--rig`` by the time it meets ``--help`` after it (else the default rig's).
+    """
+
+    def __init__(self, option_strings: list[str], dest: str, spec: ProcedureSpec, help: str | None = None) -> None:
+        super().__init__(option_strings, dest=argparse.SUPPRESS, default=argparse.SUPPRESS, nargs=0, help=help)
+        self.spec = spec
+
+    def __call__(self, parser: argparse.ArgumentParser, namespace: argparse.Namespace, values: Any,
+                 option_string: str | None = None) -> None:
+        rig = getattr(namespace, "rig", None) or RunSettings.rig
+        try:
+            profile = load_profile(rig)
+            self.spec.defaults_on(profile)
+        except BadValue as exc:
+            parser.error(str(exc))
+        note = textwrap.fill(f"Defaults shown are those on rig {profile.name!r} (its profile's "
+                             f"[defaults.{self.spec.name}] table, else the procedure's own): give --rig NAME "
+                             "before --help for another rig's.", width=79)
+        shown = OneLineErrors(prog=parser.prog, description=f"{parser.description}\n\n{note}",
+                              epilog=parser.epilog, formatter_class=parser.formatter_class, add_help=False)
+        _add_options(shown, self.spec, profile)
+        shown.print_help()
+        parser.exit()
 
 
 def _progress(state: RunState, summary: dict[str, Any]) -> None:

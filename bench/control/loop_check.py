@@ -231,16 +231,20 @@ def off_design(measured: LoopFigures, designed: LoopFigures, tolerance: Toleranc
 
 @dataclass(frozen=True)
 class LimitCycle:
-    """How a control signal sat on its limits: the sign of a limit cycle.
+    """How a control signal sat on its limits while the reference held still: the sign of a limit cycle.
 
     A loop whose linear part is unstable cannot diverge on a rig whose command is bounded: the
     command runs into one limit, then the other, and the loop oscillates at the size the
-    limits allow. A fit of r → y sees a bounded response there, so this is measured on u.
+    limits allow. A fit of r → y sees a bounded response there, so this is measured on u —
+    over the second half of each reference level only (`late_in_level`), and a switch is one
+    within such a half: a stable loop may saturate answering a large step (or stay on a limit
+    the reference asks beyond), but does not swing from limit to limit while the reference
+    holds still.
 
     Attributes:
         share_pct: samples with the control at either limit, % of those judged.
-        switches: times it went from one limit to the other (consecutive limit samples on
-            opposite sides).
+        switches: times it went from one limit to the other within a level (consecutive limit
+            samples of one level's second half on opposite sides).
         samples: samples judged.
     """
 
@@ -254,21 +258,42 @@ class LimitCycle:
         return self.share_pct > share_pct and self.switches >= switches
 
 
-def limit_cycle(u: np.ndarray, u_min: float, u_max: float, within: float = 0.0) -> LimitCycle:
+def late_in_level(r: np.ndarray) -> np.ndarray:
+    """For each sample of ``r``: the number of its constant level when it lies in that level's
+    second half (from half way between one change of ``r`` and the next, or the record's end,
+    to that change), else −1."""
+    r = np.asarray(r, dtype=float)
+    bounds = np.r_[0, np.flatnonzero(np.diff(r) != 0) + 1, r.size]
+    level = np.full(r.size, -1)
+    for number, (first, end) in enumerate(zip(bounds[:-1], bounds[1:])):
+        level[(first + end) // 2:end] = number
+    return level
+
+
+def limit_cycle(u: np.ndarray, u_min: float, u_max: float, within: float = 0.0,
+                levels: np.ndarray | None = None) -> LimitCycle:
     """`LimitCycle` figures of the control ``u`` against its limits ``u_min`` < ``u_max`` (same units).
 
-    ``within``: how close to a limit counts as at it (an actuator that applies whole DAC codes
-    applies a limit as the code nearest it: half a code's worth)."""
+    Args:
+        within: how close to a limit counts as at it (an actuator that applies whole DAC codes
+            applies a limit as the code nearest it: half a code's worth).
+        levels: per sample, the reference level it is judged in, −1 for a sample not judged
+            (`late_in_level`); default: every sample, one level.
+    """
     u = np.asarray(u, dtype=float)
     if not u_min < u_max:
         raise BadValue("control limits", (u_min, u_max), "u_min < u_max")
+    levels = np.zeros(u.size, dtype=int) if levels is None else np.asarray(levels)
+    judged = levels >= 0
     if not np.isfinite(u_max - u_min):  # an unbounded control has no limits to cycle between
-        return LimitCycle(share_pct=0.0, switches=0, samples=int(u.size))
+        return LimitCycle(share_pct=0.0, switches=0, samples=int(judged.sum()))
     close = within + 1e-9 * (u_max - u_min)
     side = np.where(u >= u_max - close, 1, np.where(u <= u_min + close, -1, 0))
-    hits = side[side != 0]
-    return LimitCycle(share_pct=100.0 * hits.size / max(u.size, 1), switches=int(np.sum(hits[1:] != hits[:-1])),
-                      samples=int(u.size))
+    at_limit = judged & (side != 0)
+    hits, hit_levels = side[at_limit], levels[at_limit]
+    switches = int(np.sum((hits[1:] != hits[:-1]) & (hit_levels[1:] == hit_levels[:-1])))
+    return LimitCycle(share_pct=100.0 * hits.size / max(int(judged.sum()), 1), switches=switches,
+                      samples=int(judged.sum()))
 
 
 def oscillation_figures(from_model: np.ndarray, interval_s: float, model_hz: float) -> dict[str, list[float] | float]:
