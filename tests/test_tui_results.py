@@ -32,11 +32,13 @@ def run(name: str, tmp_path, capsys) -> tuple[dict, list[dict]]:
 
 @pytest.mark.parametrize(("name", "lines", "plots"), [
     ("identify", ["order (na, nb, nk)", "validation fit", "DC gain"], ["Bode magnitude", "Bode phase"]),
-    ("selftune", ["design poles", "closed-loop poles"], ["tracking_rms"]),
+    ("selftune", ["overshoot, measured / design", "closed-loop poles, measured", "closed-loop poles, design"],
+     ["tracking_rms"]),
     ("sweep", ["u0: 3 frequencies"], ["frequency response: gain", "frequency response: phase"]),
     ("mracs", ["u0: peak error tuned"], ["peak error per cycle: tuned", "peak error per cycle: untuned"]),
     ("speedup", ["cycle 0:"], ["duration per cycle", "SP6 per cycle"]),
-    ("learn", ["final peak error"], ["peak error per cycle against the bounds"]),
+    ("learn", ["final peak error, tuned window", "final peak error, whole cycle"],
+     ["peak error per cycle against the bounds, codes"]),
     ("play", [], ["peak error per cycle"]),
 ])
 def test_each_procedure_shows_its_final_figures(name, lines, plots, tmp_path, capsys):
@@ -44,6 +46,7 @@ def test_each_procedure_shows_its_final_figures(name, lines, plots, tmp_path, ca
     figures = figures_of({**result, "procedure": name}, cycles, ["u0", "u1"])
     text = "\n".join(figures.lines)
     assert text.startswith(f"{name}: {result['verdict']}")
+    assert text.splitlines()[1] == result["verdict_reason"]  # why, right under the verdict
     for line in lines:
         assert line in text, text
     titles = [title for title, _ in figures.plots]
@@ -58,4 +61,4 @@ def test_a_result_with_unknown_keys_or_none_lists_what_is_there():
                           "curve": list(range(100)), "nested": {"a": 1}}, [{"verdict": "ok", "peak_error": [1, 2]}],
                          ["u0"])
     assert figures.lines == ["future: ok, 1 cycles", "gain: 0.5"]
-    assert [t for t, _ in figures.plots] == ["peak error per cycle"]
+    assert [t for t, _ in figures.plots] == ["peak error per cycle, codes"]

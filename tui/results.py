@@ -28,7 +28,7 @@ from tui.motion_panel import AXIS_STYLES
 
 DATA_STYLE, MODEL_STYLE = "yellow", "cyan"
 _BOOK_KEEPING = {"link", "spoiled", "faults", "injected", "bad_samples_basis", "bad_samples_logged", "log",
-                 "procedure", "rig", "transport", "wall_s", "cycles", "cycles_attempted", "ticks"}
+                 "verdict_reason", "procedure", "rig", "transport", "wall_s", "cycles", "cycles_attempted", "ticks"}
 
 
 @dataclass
@@ -121,12 +121,16 @@ def _poles(poles: Any) -> str | None:
 def _selftune(result: Mapping[str, Any], cycles: Sequence[Mapping[str, Any]], axes: Sequence[str]) -> Figures:
     f = Figures()
     f.add("model order", result.get("order"))
-    f.add("design poles", _poles(result.get("design_poles")))
-    f.add("closed-loop poles", _poles(result.get("closed_loop_poles")))
-    f.add("dominant-pole error", result.get("dominant_pole_error"))
-    f.add("overshoot", result.get("overshoot_pct"), "%")
-    f.add("designed overshoot", result.get("designed_overshoot_pct"), "%")
-    f.add("response vs design RMS", next((v for k, v in result.items() if k.startswith("response_vs_design")), None))
+    # The real loop, measured from the logged r and y, beside its design (the estimate's own
+    # closed-loop poles equal the design by construction, so they are not shown).
+    f.add("measured from", result.get("measured_from_s"), "s")
+    f.add("overshoot, measured / design", _pair(result, "measured_overshoot_pct", "design_overshoot_pct"), "%")
+    f.add("rise time 10–90 %, measured / design", _pair(result, "measured_rise_time_s", "design_rise_time_s"), "s")
+    f.add("steady-state error, measured", result.get("measured_steady_state_error_pct"), "% of the step")
+    f.add("closed-loop poles, measured", _poles(result.get("measured_closed_loop_poles")))
+    f.add("closed-loop poles, design", _poles(result.get("design_poles")))
+    f.add("ωn rad/s, ζ: measured", result.get("measured_wn_zeta"))
+    f.add("ωn rad/s, ζ: design", result.get("design_wn_zeta"))
     f.add("switched on at", result.get("switch_on_s"), "s")
     f.add("restarts", len(result.get("restarts") or []))
     measured = _numbers(result.get("step_response") or result.get("measured_response"))
@@ -139,6 +143,14 @@ def _selftune(result: Mapping[str, Any], cycles: Sequence[Mapping[str, Any]], ax
     if tracking:
         f.plots.append((f"{tracking} per cycle", _axis_series(_per_cycle(cycles, tracking), ["tracking"])))
     return f
+
+
+def _pair(result: Mapping[str, Any], first: str, second: str) -> str | None:
+    """``"a / b"`` of two figures of ``result`` (a missing one as –), or None when neither is there."""
+    a, b = result.get(first), result.get(second)
+    if a is None and b is None:
+        return None
+    return " / ".join("–" if v is None else format_value(v) for v in (a, b))
 
 
 def _sweep(result: Mapping[str, Any], cycles: Sequence[Mapping[str, Any]], axes: Sequence[str]) -> Figures:
@@ -177,12 +189,12 @@ def _mracs(result: Mapping[str, Any], cycles: Sequence[Mapping[str, Any]], axes:
     tuned, untuned = _numbers(result.get("tuned_peak_error")), _numbers(result.get("untuned_peak_error"))
     for j, axis in enumerate(axes):
         if tuned and untuned and j < min(len(tuned), len(untuned)):
-            f.lines.append(f"{axis}: peak error tuned {tuned[j]:g} / untuned {untuned[j]:g}")
-    f.add("model-following peak error", result.get("model_peak_error"))
+            f.lines.append(f"{axis}: peak error tuned {tuned[j]:g} / untuned {untuned[j]:g} codes")
+    f.add("model-following peak error", result.get("model_peak_error"), "codes")
     for key, label in (("tuned_peak_error", " tuned"), ("untuned_peak_error", " untuned")):
         columns = _per_cycle(cycles, key)
         if columns:
-            f.plots.append((f"peak error per cycle:{label}", _axis_series(columns, axes)))
+            f.plots.append((f"peak error per cycle:{label}, codes", _axis_series(columns, axes)))
     return f
 
 
@@ -190,7 +202,7 @@ def _speedup(result: Mapping[str, Any], cycles: Sequence[Mapping[str, Any]], axe
     f = Figures()
     f.add("chosen duration", result.get("chosen_duration"), "s")
     f.add("stop reason", result.get("stop_reason"))
-    f.add("final peak error", result.get("final_peak_error"))
+    f.add("final peak error", result.get("final_peak_error"), "codes")
     for c in cycles[-4:]:
         sp = "  ".join(f"{k.upper()} {format_value(c[k])}" for k in (f"sp{i}" for i in range(1, 7))
                        if c.get(k) is not None)
@@ -207,9 +219,11 @@ def _speedup(result: Mapping[str, Any], cycles: Sequence[Mapping[str, Any]], axe
 
 def _learn(result: Mapping[str, Any], cycles: Sequence[Mapping[str, Any]], axes: Sequence[str]) -> Figures:
     f = Figures()
-    for label, key in (("cycles to tune", "cycles_to_tune"), ("final peak error", "final_peak_error"),
+    f.add("cycles to tune", result.get("cycles_to_tune"))
+    for label, key in (("final peak error, tuned window", "final_peak_error_tuned_window"),
+                       ("final peak error, whole cycle", "final_peak_error_whole_cycle"),
                        ("final mean error", "final_mean_error"), ("bounds", "bounds")):
-        f.add(label, result.get(key))
+        f.add(label, result.get(key), "codes")
     bounds = _numbers(result.get("bounds")) or _numbers(cycles[-1].get("bounds") if cycles else None)
     peaks = _per_cycle(cycles, "peak_error")
     if peaks:
@@ -217,7 +231,7 @@ def _learn(result: Mapping[str, Any], cycles: Sequence[Mapping[str, Any]], axes:
         if bounds:
             series += [Series(f"bound {axes[j] if j < len(axes) else j}", [b] * len(peaks[0]), "red")
                        for j, b in enumerate(bounds[:len(peaks)])]
-        f.plots.append(("peak error per cycle against the bounds", series))
+        f.plots.append(("peak error per cycle against the bounds, codes", series))
     return f
 
 
@@ -230,7 +244,7 @@ def _scalars(result: Mapping[str, Any], cycles: Sequence[Mapping[str, Any]], axe
             f.add(key, value)
     peaks = _per_cycle(cycles, "peak_error")
     if peaks:
-        f.plots.append(("peak error per cycle", _axis_series(peaks, axes)))
+        f.plots.append(("peak error per cycle, codes", _axis_series(peaks, axes)))
     return f
 
 
@@ -246,7 +260,7 @@ def figures_of(result: Mapping[str, Any], cycles: Sequence[Mapping[str, Any]], a
     good = [c for c in cycles if c.get("verdict") not in ("repeat", "aborted")]
     figures = READERS.get(str(result.get("procedure")), _scalars)(result, good, axes)
     head = f"{result.get('procedure', 'run')}: {result.get('verdict')}, {result.get('cycles', 0)} cycles"
-    figures.lines.insert(0, head)
+    figures.lines[:0] = [head] + ([str(result["verdict_reason"])] if result.get("verdict_reason") else [])
     return figures
 
 

@@ -324,8 +324,8 @@ class Selftune:
         check["control_limit_switches"] = cycling.switches
         if cycling.holds(*_LIMIT_CYCLE):
             return "unstable", (f"a limit cycle: the control at its limits in {cycling.share_pct:.1f} % of the "
-                                f"{cycling.samples} samples late in each reference level from {(start + 1) / self.fs:g} "
-                                f"s, switching between them {cycling.switches} times"), check
+                                f"{cycling.samples} samples late in each reference level from "
+                                f"{(start + 1) / self.fs:g} s, switching between them {cycling.switches} times"), check
         if np.any(np.abs(measured.poles) >= 1.0):
             return "unstable", (f"measured closed-loop poles {np.round(measured.poles, 3).tolist()} on or outside "
                                 "the unit circle"), check
