@@ -81,7 +81,7 @@ class RunSettings:
 
 def run_settings(values: Mapping[str, Any], spec: ProcedureSpec | None = None) -> RunSettings:
     """`RunSettings` from the values given, the rest at ``spec``'s run defaults or the common ones."""
-    return make_settings(RunSettings, values, defaults=spec.run_defaults if spec else None)
+    return make_settings(RunSettings, values, spec.run_defaults if spec else None)
 
 
 def parse_plant_params(items: list[str]) -> dict[str, Any]:

@@ -15,6 +15,7 @@ from textual.widgets import Checkbox, Input, TabbedContent
 
 from bench.cli import main
 from bench.procedures import REGISTRY, spec, specs
+from drivers.profiles import HERE as PROFILES_DIR
 from logs.reader import RunReader
 from test_tui_console import drive, until  # the console pilot helpers
 
@@ -34,7 +35,7 @@ THROWAWAY = textwrap.dedent('''
     @dataclass
     class HoldOptions:
         cycles: int = setting(2, "cycles to hold", min=1, max=50)
-        ticks: int = setting(5, "ticks per cycle", unit="ticks", min=1, rig_defaults={"demo": 7})
+        ticks: int = setting(5, "ticks per cycle", unit="ticks", min=1)
         offset: float = setting(0.0, "offset from the safe codes", unit="codes", group="hold")
         settle: bool = setting(False, "settle first", group="hold")
 
@@ -78,7 +79,15 @@ def registered(tmp_path, monkeypatch):
     return tmp_path
 
 
-def test_it_is_in_the_catalogue_and_in_bench_run_help(registered, capsys):
+@pytest.fixture
+def rig_with_hold_defaults(tmp_path) -> str:
+    """The demo profile with a ``[defaults.hold]`` table, as a rig would ship one for the new procedure."""
+    profile = tmp_path / "demo-hold.toml"
+    profile.write_text((PROFILES_DIR / "demo.toml").read_text() + "\n[defaults.hold]\nticks = 7\n")
+    return str(profile)
+
+
+def test_it_is_in_the_catalogue_and_in_bench_run_help(registered, rig_with_hold_defaults, capsys):
     assert spec("hold").summary == "hold every axis at one code" and "hold" in [s.name for s in specs()]
     with pytest.raises(SystemExit) as exit_:
         main(["run", "--help"])
@@ -87,16 +96,20 @@ def test_it_is_in_the_catalogue_and_in_bench_run_help(registered, capsys):
     with pytest.raises(SystemExit):
         main(["run", "hold", "--help"])
     usage = capsys.readouterr().out
-    assert "--ticks TICKS" in usage and "ticks per cycle, ticks (≥ 1; default 5; demo: 7)" in usage
+    assert "--ticks TICKS" in usage and "ticks per cycle, ticks (≥ 1; default 5)" in usage
     assert "--settle" in usage and "--motion" not in usage  # it makes its own commands
+    with pytest.raises(SystemExit):  # on a rig whose profile has a table for it: that rig's default
+        main(["run", "hold", "--rig", rig_with_hold_defaults, "--help"])
+    assert "ticks per cycle, ticks (≥ 1; default 7)" in capsys.readouterr().out
 
 
-def test_it_runs_from_the_command_line_with_its_settings_checked(registered, capsys):
+def test_it_runs_from_the_command_line_with_its_settings_checked(registered, rig_with_hold_defaults, capsys):
     out = registered / "hold.mcap"
-    code = main(["run", "hold", "--rig", "demo", "--cycles", "3", "--offset", "4", "--out", str(out), "--json"])
+    code = main(["run", "hold", "--rig", rig_with_hold_defaults, "--cycles", "3", "--offset", "4", "--out", str(out),
+                 "--json"])
     result = json.loads(capsys.readouterr().out)
     assert code == 0 and (result["verdict"], result["held"], result["cycles"]) == ("ok", 3, 3)
-    assert result["ticks"] == 3 * 7  # the demo rig's default ticks per cycle
+    assert result["ticks"] == 3 * 7  # the profile's default ticks per cycle
     with RunReader(out) as reader:
         assert reader.run["procedure"] == "hold"
         assert {k: reader.run["parameters"][k] for k in ("cycles", "ticks", "offset")} == {
@@ -107,13 +120,13 @@ def test_it_runs_from_the_command_line_with_its_settings_checked(registered, cap
     assert not (registered / "never.mcap").exists()
 
 
-def test_its_form_shows_in_the_console_and_runs(registered):
+def test_its_form_shows_in_the_console_and_runs(registered, rig_with_hold_defaults):
     log = registered / "console-hold.mcap"
 
     async def script(app, pilot):
         app.query_one("#procedures", TabbedContent).active = "tab-hold"
         await until(pilot, lambda: bool(app.query("#opt-hold-ticks")), "the hold form")
-        assert app.query_one("#opt-hold-ticks", Input).value == "7"  # the connected demo rig's default
+        assert app.query_one("#opt-hold-ticks", Input).value == "7"  # the connected rig's default
         assert isinstance(app.query_one("#opt-hold-settle"), Checkbox)
         app.query_one("#opt-hold-cycles", Input).value = "0"
         await pilot.pause()
@@ -124,7 +137,7 @@ def test_its_form_shows_in_the_console_and_runs(registered):
         await pilot.press("f5")
         await until(pilot, lambda: app.last_result is not None, "the hold run to end")
 
-    app = drive(script)
+    app = drive(script, rig=rig_with_hold_defaults)
     assert (app.last_result["procedure"], app.last_result["verdict"], app.last_result["held"]) == ("hold", "ok", 2)
     with RunReader(log) as reader:
         assert reader.run["console"] is True and reader.run["parameters"]["ticks"] == 7

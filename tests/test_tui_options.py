@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -14,6 +15,8 @@ from bench.procedures import specs
 from bench.procedures.spec import ProcedureSpec, fields_of, number, path, setting, text_value, whole
 from bench.start import RunSettings, run_settings
 from drivers.errors import BadValue
+from drivers.profile import RigProfile
+from drivers.profiles import load_profile
 from tui.app import run_console
 from tui.options import OptionValidator, option_fields
 
@@ -27,8 +30,7 @@ class FutureOptions:
     refine: bool = setting(False, "refine afterwards")
     segment: list[str] | None = setting(None, "segment to tune", parse=text_value, repeat=True)
     orders: list[int] = setting([2, 2], "model orders", parse=whole, repeat=True, min=1)
-    settle: float | None = setting(None, "settling time", unit="s", parse=number, default_text="one period",
-                                   rig_defaults={"robot": 0.25})
+    settle: float | None = setting(None, "settling time", unit="s", parse=number, default_text="one period")
     table: Path | None = setting(None, "a table", parse=path)
 
 
@@ -36,8 +38,12 @@ FUTURE = ProcedureSpec("future", "a procedure with every kind of setting", "", F
                        lambda options, run, rig: None)
 
 
-def by_dest(spec: ProcedureSpec, rig: str | None = None):
+def by_dest(spec: ProcedureSpec, rig: RigProfile | None = None):
     return {f.dest: f for f in option_fields(spec, rig)}
+
+
+# The robot with a defaults table for the procedure above, as its profile would carry one.
+ROBOT_WITH_FUTURE = dataclasses.replace(load_profile("robot"), procedure_defaults={"future": {"settle": 0.25}})
 
 
 def test_every_procedure_gets_its_own_settings_first_then_the_run_settings():
@@ -57,13 +63,14 @@ def test_field_kinds_defaults_and_help_come_from_the_settings():
     assert fields["law"].kind == "choice" and fields["refine"].kind == "flag"
     assert fields["segment"].many and fields["orders"].many and fields["orders"].default_text == "2 2"
     assert fields["mode"].kind == "choice"
-    assert fields["settle"].help == "settling time, s (default one period; robot: 0.25)"
+    assert fields["settle"].help == "settling time, s (default one period)"
 
 
 def test_a_per_rig_default_fills_the_form_on_that_rig_only():
     assert by_dest(FUTURE)["settle"].default_text == ""
-    assert by_dest(FUTURE, "robot")["settle"].default_text == "0.25"
-    assert FUTURE.make_settings({}, rig="robot").settle == 0.25 and FUTURE.make_settings({}, rig="demo").settle is None
+    assert by_dest(FUTURE, ROBOT_WITH_FUTURE)["settle"].default_text == "0.25"
+    assert FUTURE.make_settings({}, ROBOT_WITH_FUTURE).settle == 0.25
+    assert FUTURE.make_settings({}, load_profile("demo")).settle is None
 
 
 @pytest.mark.parametrize(("dest", "text", "complaint"), [

@@ -99,7 +99,7 @@ def _kind(field: SettingField) -> str:
     return "choice" if field.setting.choices is not None and not field.takes_list else "text"
 
 
-def option_fields(spec: ProcedureSpec, rig: RigProfile | str | None = None) -> list[OptionField]:
+def option_fields(spec: ProcedureSpec, rig: RigProfile | None = None) -> list[OptionField]:
     """The fields of a procedure's form: its own settings first, then the per-run common ones.
 
     Args:

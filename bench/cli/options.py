@@ -23,8 +23,8 @@ class OneLineErrors(argparse.ArgumentParser):
 
 
 RIG_DEFAULT = argparse.SUPPRESS
-"""The argparse default of a setting with per-rig defaults: absent from the Namespace unless
-given, so the rig's default applies once the rig is known."""
+"""The argparse default of a procedure's own setting (a rig profile may set its default): absent
+from the Namespace unless given, so the rig's default applies once the rig is known."""
 
 
 def _argument_type(field: SettingField) -> Callable[[str], Any]:
@@ -63,7 +63,7 @@ def add_settings(parser: argparse.ArgumentParser, fields: Iterable[SettingField]
             kwargs["type"] = _argument_type(field)
             # A procedure's own setting may have a default in the rig profile, known only
             # once the rig is: left absent unless given (`ProcedureSpec.make_settings`).
-            kwargs["default"] = RIG_DEFAULT if s.rig_defaults or s.scope == "procedure" else (
+            kwargs["default"] = RIG_DEFAULT if s.scope == "procedure" else (
                 list(field.default) if isinstance(field.default, list) else field.default)
             if s.repeat:
                 kwargs["action"] = "append"

@@ -53,7 +53,6 @@ class Setting:
         group: heading of the option in ``--help`` and in the form.
         metavar: the value's name in ``--help``.
         default_text: says what a default of None means (``"the profile's"``).
-        rig_defaults: the default on a named rig profile, overriding the field's default.
         scope: one of `SCOPES`.
     """
 
@@ -71,7 +70,6 @@ class Setting:
     group: str = ""
     metavar: str | None = None
     default_text: str | None = None
-    rig_defaults: Mapping[str, Any] = dataclasses.field(default_factory=dict)
     scope: str = "procedure"
 
     def __post_init__(self) -> None:
@@ -115,10 +113,6 @@ class SettingField:
         """The value is a list of several typed values (``repeat``), not one."""
         return self.setting.repeat
 
-    def default_for(self, rig: str | None) -> Any:
-        """The default on the rig profile named ``rig`` (the field's own when it has no override)."""
-        return self.setting.rig_defaults.get(rig, self.default) if rig is not None else self.default
-
     def describe(self) -> str:
         """The help line: what it sets, the unit, the range and the default(s)."""
         s = self.setting
@@ -129,7 +123,6 @@ class SettingField:
         default = s.default_text if self.default is None else format_value(self.default)
         if default and not self.is_flag:
             notes.append(f"default {default}")
-            notes += [f"{rig}: {format_value(value)}" for rig, value in s.rig_defaults.items()]
         return f"{text} ({'; '.join(notes)})" if notes else text
 
     def parse(self, text: str) -> Any:
@@ -196,15 +189,14 @@ def fields_of(settings: type) -> list[SettingField]:
     return out
 
 
-def make_settings(settings: type, values: Mapping[str, Any], rig: str | None = None,
-                  defaults: Mapping[str, Any] | None = None) -> Any:
-    """An instance of ``settings``: ``values`` given, the rest at ``defaults`` or the rig's defaults.
+def make_settings(settings: type, values: Mapping[str, Any], defaults: Mapping[str, Any] | None = None) -> Any:
+    """An instance of ``settings``: ``values`` given, the rest at ``defaults`` or the declared defaults.
 
     Args:
         settings: a Settings dataclass.
         values: the values the operator gave (names not fields of ``settings`` are ignored).
-        rig: the rig profile's name, for `Setting.rig_defaults`.
-        defaults: a procedure's overrides of the defaults (`ProcedureSpec.run_defaults`).
+        defaults: overrides of the declared defaults (a rig profile's table, `ProcedureSpec.defaults_on`;
+            a procedure's `ProcedureSpec.run_defaults`).
     """
     chosen = {}
     for f in fields_of(settings):
@@ -213,7 +205,7 @@ def make_settings(settings: type, values: Mapping[str, Any], rig: str | None = N
         elif defaults and f.name in defaults:
             chosen[f.name] = defaults[f.name]
         else:
-            chosen[f.name] = f.default_for(rig)
+            chosen[f.name] = f.default
     return settings(**chosen)
 
 
@@ -435,29 +427,24 @@ class ProcedureSpec:
             checked[key] = _profile_value(fields[key], value, where)
         return checked
 
-    def make_settings(self, values: Mapping[str, Any], rig: RigProfile | str | None = None) -> Any:
+    def make_settings(self, values: Mapping[str, Any], rig: RigProfile | None = None) -> Any:
         """Its Settings from the values given, the rest at the defaults on ``rig``.
 
         Args:
             values: the values the operator gave.
             rig: the rig's profile (its ``[defaults.NAME]`` table applies, `defaults_on`), or
-                only its name (`Setting.rig_defaults` only), or None (the declared defaults).
+                None (the declared defaults).
         """
-        if rig is None or isinstance(rig, str):
-            return make_settings(self.settings, values, rig)
-        return make_settings(self.settings, values, rig.name, defaults=self.defaults_on(rig))
+        return make_settings(self.settings, values, defaults=self.defaults_on(rig))
 
-    def default_of(self, field: SettingField, rig: RigProfile | str | None) -> Any:
+    def default_of(self, field: SettingField, rig: RigProfile | None) -> Any:
         """One setting's default on a rig (a form's initial value): the profile's table's, else the declared.
 
         Args:
             field: one of its settings.
             rig: as `make_settings` takes it.
         """
-        if rig is None or isinstance(rig, str):
-            return field.default_for(rig)
-        on_rig = self.defaults_on(rig)
-        return on_rig[field.name] if field.name in on_rig else field.default_for(rig.name)
+        return self.defaults_on(rig).get(field.name, field.default)
 
 
 def _profile_value(field: SettingField, value: Any, where: str) -> Any:
