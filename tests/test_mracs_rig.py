@@ -64,10 +64,14 @@ def test_cli_reports_peak_errors_and_interval(tmp_path, capsys):
 
 def test_cli_refuses_an_unstable_model_and_a_bad_q(tmp_path, capsys):
     for extra in (["--a1", "-48"], ["--q", "1,0"]):
-        code = main(["run", "mracs", "--rig", "demo", *extra, "--quiet", "--out", str(tmp_path / "m.mcap")])
+        try:
+            code = main(["run", "mracs", "--rig", "demo", *extra, "--quiet", "--out", str(tmp_path / "m.mcap")])
+        except SystemExit as exc:  # the option's declared range (a stable model: a1, a2 > 0)
+            code = exc.code
         assert code == 2
     err = capsys.readouterr().err
-    assert "stable model" in err and "positive definite" in err
+    assert "--a1: expected more than 0, got -48" in err and "positive definite" in err
+    assert not (tmp_path / "m.mcap").exists()
 
 
 def test_procedure_checks_its_axes():

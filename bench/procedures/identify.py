@@ -470,7 +470,7 @@ class IdentifyOptions(LoopOptions):
     hold: float | None = setting(None, "samples per PRBS bit, instead of --clock (clock = sample rate / hold)",
                                  parse=number, group=_PRBS, min=1, max=100_000)
     amplitude: float = setting(_DEFAULTS.amplitude, "PRBS level, ± about the offset, units of the channel",
-                               group=_PRBS, min=0, max=1e6)
+                               group=_PRBS, above=0, max=1e6)
     # ≥ 2: the data's frequency response (bench.control.identify_arx) drops the first kept period.
     periods: int = setting(_DEFAULTS.periods, "whole PRBS periods kept per record", min=2, group=_PRBS, max=100)
     settle_periods: int = setting(_DEFAULTS.settle_periods, "leading periods dropped while the response settles",
@@ -492,7 +492,7 @@ class IdentifyOptions(LoopOptions):
                           "validation fit (Groves); criterion: the criterion's choice", choices=SELECTIONS,
                           group=_MODEL)
     fit_margin: float = setting(_DEFAULTS.fit_margin, "validation-fit margin of --select validation",
-                                unit="percentage points", group=_MODEL, min=0, max=100)
+                                unit="percentage points", group=_MODEL, min=0, below=100)
     max_hz: float = setting(_DEFAULTS.max_hz, "top of the model/data frequency-response comparison", unit="Hz",
                             group=_MODEL, min=0.01, max=100_000)
     lags: int | None = setting(None, "impulse-response samples", parse=whole, min=1, default_text="0.2 s worth",

@@ -356,8 +356,8 @@ _LEARNING = "learning (Vernon ch. 6)"
 class LearningOptions:
     """The learning rule's options, shared by `bench run learn` and `bench run speedup --learn`."""
 
-    gain: list[float] = setting([_LEARN_DEFAULTS.gain], "learning gain L per axis, 0 < L ≤ 1", parse=numbers,
-                                metavar="L[,L…]", group=_LEARNING, min=0, max=1)
+    gain: list[float] = setting([_LEARN_DEFAULTS.gain], "learning gain L per axis", parse=numbers,
+                                metavar="L[,L…]", group=_LEARNING, above=0, max=1)
     bounds: list[float] | None = setting(None, "error bound per axis", unit="codes", parse=numbers, metavar="B[,B…]",
                                          default_text="Vernon's 2,3,4 on a 3-axis rig, else 3 per axis",
                                          group=_LEARNING, min=0, max=65535)
@@ -374,7 +374,7 @@ class LearningOptions:
     learn_cycles: int = setting(_LEARN_DEFAULTS.max_cycles, "learning cycles before giving up as not converged",
                                 min=1, group=_LEARNING, max=10_000)
     divergence: float = setting(_LEARN_DEFAULTS.divergence, "stop as diverged when a peak error exceeds this × "
-                                "the best so far + the bound", group=_LEARNING, min=1, max=1000)
+                                "the best so far + the bound", group=_LEARNING, above=1, max=1000)
     auto_bounds: int = setting(0, "measure the bounds from N ≥ 2 untuned repeatability cycles first (0: off)",
                                metavar="N", group=_LEARNING, min=0, max=1000)
     bound_sigma: float = setting(_LEARN_DEFAULTS.bound_sigma,
@@ -406,7 +406,7 @@ class LearnOptions(LearningOptions):
                                          "of the untuned motion: a run that was stopped or lost its node resumes "
                                          "where it left off", parse=path, metavar="PATH")
     envelope: list[float] = setting([_LEARN_DEFAULTS.envelope], "stop at once if |error| exceeds this anywhere, "
-                                    "per axis", unit="codes", parse=numbers, metavar="E[,E…]", min=0, max=65535)
+                                    "per axis", unit="codes", parse=numbers, metavar="E[,E…]", above=0, max=65535)
     save_table: Path | None = setting(None, "write the tuned table here (CSV) after every cycle; replay it with "
                                       "play --table", parse=path, metavar="PATH")
 

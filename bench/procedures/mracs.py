@@ -242,11 +242,11 @@ class MracsOptions:
                                       group=_MRACS, min=0, max=10)
     plant_gain: list[float] = setting([1.0], "nominal static gain of each axis, feedback per command code",
                                       parse=numbers, metavar="G[,G…]", group=_MRACS, min=-1e6, max=1e6)
-    a1: float = setting(_CONTROL.a1, "model damping term 2ζωn", unit="1/s", group=_MRACS, min=-1e6, max=1e6)
-    a2: float = setting(_CONTROL.a2, "model stiffness term ωn²", unit="1/s²", group=_MRACS, min=-1e8, max=1e8)
+    a1: float = setting(_CONTROL.a1, "model damping term 2ζωn", unit="1/s", group=_MRACS, above=0, max=1e6)
+    a2: float = setting(_CONTROL.a2, "model stiffness term ωn²", unit="1/s²", group=_MRACS, above=0, max=1e8)
     q: list[float] = setting(list(_CONTROL.q), "diagonal of the Lyapunov Q", parse=numbers, metavar="QPOS,QVEL",
                              group=_MRACS, min=0, max=1e9)
-    sigma: float = setting(_CONTROL.sigma, "velocity weighting of the adaptation", group=_MRACS, min=0, max=1e6)
+    sigma: float = setting(_CONTROL.sigma, "velocity weighting of the adaptation", group=_MRACS, above=0, max=1)
     f1: float = setting(_CONTROL.f1, "adaptation gain: integral, state terms", group=_MRACS, min=0, max=1)
     f2: float = setting(_CONTROL.f2, "adaptation gain: proportional, state terms", group=_MRACS, min=0, max=1)
     f3: float = setting(_CONTROL.f3, "adaptation gain: integral, model-input term", group=_MRACS, min=0, max=1)

@@ -463,7 +463,7 @@ class SelftuneOptions(LoopOptions):
     reference: str = setting(_DEFAULTS.reference, "reference waveform", choices=tuple(r.value for r in Reference),
                              group=_REFERENCE)
     amplitude: float = setting(_DEFAULTS.amplitude, "reference level, units of the loop", group=_REFERENCE,
-                               min=0, max=1e6)
+                               above=0, max=1e6)
     hz: float = setting(_DEFAULTS.hz, "square-wave / sine frequency", unit="Hz", group=_REFERENCE, min=0.01, max=1000)
     step_at: float = setting(_DEFAULTS.step_at_s, "time of the step", unit="s", group=_REFERENCE, min=0, max=3600)
     duration: float = setting(_DEFAULTS.duration_s, "run length", unit="s", group=_REFERENCE, min=0.1, max=3600)
@@ -480,7 +480,7 @@ class SelftuneOptions(LoopOptions):
     p0: float = setting(_TUNER.p0, "initial and reset covariance", group=_SELF_TUNER, min=1e-9, max=1e12)
     plain_rls: bool = setting(False, "plain RLS instead of the UD-factorised form", group=_SELF_TUNER)
     trace_max: float | None = setting(_TUNER.trace_max, "covariance trace bound", parse=number, default_text="none",
-                                      group=_SELF_TUNER, min=0, max=1e15)
+                                      group=_SELF_TUNER, above=0, max=1e15)
     kucera_tol: float = setting(_TUNER.kucera_tol, "Kucera common-factor tolerance (0 skips it)",
                                 group=_SELF_TUNER, min=0, max=1)
     max_condition: float = setting(_TUNER.max_condition, "refuse syntheses worse conditioned than this",
@@ -489,25 +489,25 @@ class SelftuneOptions(LoopOptions):
                                   "default; -1 = only on convergence)", group=_SELF_TUNER, min=-1, max=1_000_000)
     converge_tol: float | None = setting(_TUNER.converge_tol, "relative change of θ over the window that counts "
                                          "as converged", parse=number, default_text="none: off", group=_SELF_TUNER,
-                                         min=0, max=1)
+                                         above=0, max=1)
     converge_window: int = setting(_TUNER.converge_window, "samples of the convergence test", min=1,
                                    group=_SELF_TUNER, max=100_000)
     no_freeze: bool = setting(False, "keep estimating after convergence", group=_SELF_TUNER)
     monitor_window: int = setting(_TUNER.monitor_window, "samples over which the performance monitor weighs the "
-                                  "prediction error after convergence (1 s at 200 Hz at the default)", min=1,
+                                  "prediction error after convergence (1 s at 200 Hz at the default)", min=2,
                                   group=_SELF_TUNER, max=100_000)
     restart_share: float = setting(_TUNER.restart_share, "restart when a re-fit of the model would remove more "
                                    "than this share of the prediction error over the monitor window",
-                                   group=_SELF_TUNER, min=0, max=1)
+                                   group=_SELF_TUNER, above=0, below=1)
     restart_inflation: float = setting(_TUNER.restart_inflation, "a restart multiplies the estimator covariance "
                                        "by this (0 resets it to --p0 instead)", group=_SELF_TUNER, min=0, max=1e6)
     error_floor: float = setting(_TUNER.error_floor, "RMS prediction error never counted as degraded, units",
                                  group=_SELF_TUNER, min=0, max=1e6)
     theta_limit: float = setting(_TUNER.theta_limit, "|θ| beyond this is a diverging estimate", group=_SELF_TUNER,
-                                 min=0, max=1e12)
+                                 above=0, max=1e12)
     jump_threshold: float | None = setting(_TUNER.jump_threshold, "a jump in y larger than this resets the "
                                            "covariance, units", parse=number, default_text="none", group=_SELF_TUNER,
-                                           min=0, max=1e6)
+                                           above=0, max=1e6)
     u_range: float = setting(_DEFAULTS.u_range, "keep the control within ± this many reference amplitudes of the "
                              "offset (0 = only the channel's limits and --u-min/--u-max)", group=_SELF_TUNER,
                              min=0, max=1000)
@@ -516,7 +516,7 @@ class SelftuneOptions(LoopOptions):
     u_max: float = setting(_TUNER.u_max, "highest control (default: the channel's limit)", group=_SELF_TUNER,
                            finite=False)
     du_max: float | None = setting(_TUNER.du_max, "largest control change per sample", parse=number,
-                                   default_text="none", group=_SELF_TUNER, min=0, max=1e6)
+                                   default_text="none", group=_SELF_TUNER, above=0, max=1e6)
 
 
 def build(options: SelftuneOptions, run: RunSettings, rig: RigSession) -> Selftune:

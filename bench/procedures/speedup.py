@@ -282,7 +282,7 @@ class SpeedupOptions(LearningOptions):
     schedule: str = setting(_DEFAULTS.schedule, "duration schedule: T(k+1)=R·T(k), or equal steps of 1/T²",
                             choices=tuple(sorted(SCHEDULES)), group=_SPEEDUP)
     cutoff: float = setting(_DEFAULTS.cutoff, "SP6 below this on any axis means saturation", group=_SPEEDUP,
-                            min=0, max=1)
+                            above=0, below=1)
     segment: str | None = setting(None, "segment to shorten", parse=text_value,
                                   default_text="the motion's first tuned one", group=_SPEEDUP)
     law: str = setting(_DEFAULTS.law, "the segment's command law, for SP6", group=_SPEEDUP)
@@ -296,7 +296,7 @@ class SpeedupOptions(LearningOptions):
                                         default_text="its group delay", group=_SPEEDUP, min=0, max=1000)
     learn: bool = setting(False, "then run learn at the chosen duration (ch. 8.5.5)", group=_SPEEDUP)
     envelope: list[float] = setting([_DEFAULTS.envelope], "stop at once if |error| exceeds this anywhere, "
-                                    "per axis", unit="codes", parse=numbers, metavar="E[,E…]", min=0, max=65535)
+                                    "per axis", unit="codes", parse=numbers, metavar="E[,E…]", above=0, max=65535)
     save_table: Path | None = setting(None, "write the tuned table here (CSV) after every cycle; replay it with "
                                       "play --table", parse=path, metavar="PATH")
 

@@ -267,7 +267,7 @@ class SweepOptions:
                                  default_text="30, or 0.3 × the sample rate if that is lower", group=_SINE,
                                  min=0.001, max=10_000)
     points: int = setting(16, "frequencies between fmin and fmax", group=_SINE, min=1, max=1000)
-    amplitude: float = setting(_DEFAULTS.amplitude, "sine amplitude", unit="codes", group=_SINE, min=0, max=65535)
+    amplitude: float = setting(_DEFAULTS.amplitude, "sine amplitude", unit="codes", group=_SINE, above=0, max=65535)
     hold: list[float] | None = setting(None, "codes the axes hold, the sine's centre", parse=numbers,
                                        metavar="C[,C…]", default_text="the profile's safe codes", group=_SINE,
                                        min=0, max=65535)
