@@ -237,16 +237,18 @@ class InterfaceBase:
         return self._exchange_internal(check_codes(codes))
 
     def stream(self, table: np.ndarray | Sequence[Sequence[int]], window: int = 8,
-               abort: Callable[[], bool] | None = None) -> StreamResult:
+               abort: Callable[[], bool] | None = None,
+               on_scan: Callable[[int, Scan], None] | None = None) -> StreamResult:
         """Play an open-loop ``table`` (rows of codes) with up to ``window`` ticks in flight.
 
         A failure on one tick (slip, loss) does not stop the stream: its entry is ``None``
         and the error is listed in ``faults``. When ``abort()`` turns true no further row is
         sent; the rows in flight are answered and the rest of the entries stay ``None``.
+        ``on_scan(i, scan)`` is called as row i's scan arrives (a live view; not for a failed row).
         """
         self._check_running()
         rows = check_table(table)
-        return self._stream_internal(rows, _check_window(window), abort)
+        return self._stream_internal(rows, _check_window(window), abort, on_scan)
 
     def catch_up(self) -> Scan | None:
         """Start afresh after a pause in which a realtime clock ticked on (between cycles).
@@ -339,7 +341,8 @@ class InterfaceBase:
         raise NotImplementedError
 
     def _stream_internal(self, rows: list[tuple[int, int, int, int]], window: int,
-                         abort: Callable[[], bool] | None) -> StreamResult:
+                         abort: Callable[[], bool] | None,
+                         on_scan: Callable[[int, Scan], None] | None = None) -> StreamResult:
         """`stream` of checked rows on a running clock."""
         raise NotImplementedError
 

@@ -154,7 +154,8 @@ class GpibInterface(InterfaceBase):
             raise
 
     def _stream_internal(self, rows: list[tuple[int, int, int, int]], window: int,
-                         abort: Callable[[], bool] | None) -> StreamResult:
+                         abort: Callable[[], bool] | None,
+                         on_scan: Callable[[int, Scan], None] | None = None) -> StreamResult:
         """``window`` ticks per GPIB message; when ``abort()`` turns true no further message is sent."""
         out: list[Scan | None] = [None] * len(rows)
         faults: list[BenchError] = []
@@ -171,6 +172,8 @@ class GpibInterface(InterfaceBase):
                 try:
                     unit = units[i] if i < len(units) else b""
                     out[first + i] = self._deliver(unit, start + i + 1)
+                    if on_scan is not None:
+                        on_scan(first + i, out[first + i])
                 except MuxSlip as exc:
                     slipped = True
                     faults.append(exc)

@@ -166,7 +166,8 @@ class CanInterface(InterfaceBase):
         return self._tick + 1 + (self._lead if streamed else 0)
 
     def _stream_internal(self, rows: list[tuple[int, int, int, int]], window: int,
-                         abort: Callable[[], bool] | None) -> StreamResult:
+                         abort: Callable[[], bool] | None,
+                         on_scan: Callable[[int, Scan], None] | None = None) -> StreamResult:
         """Up to ``window`` DAC frames in flight.
 
         Row i is addressed to tick ``newest + lead + i`` and its entry is the scan it is the
@@ -190,6 +191,8 @@ class CanInterface(InterfaceBase):
             out[done] = self._stream_scan(first + done + 1, faults,
                                           resend=lambda i=done: self._send_dac(first + i, rows[i]))
             self._tick = first + done + 1
+            if on_scan is not None and out[done] is not None:
+                on_scan(done, out[done])
         return StreamResult(out, faults, before)
 
     def _stream_scan(self, tick: int, faults: list[BenchError], resend=None) -> Scan | None:

@@ -15,6 +15,7 @@ from mcap.reader import make_reader
 from textual.widgets import Input, TabbedContent
 
 from tui.app import BenchConsole
+from tui.live_view import LiveView
 from tui.pace import pace_label
 from tui.results import ResultsPanel
 from tui.rig_panel import RigPanel
@@ -58,6 +59,11 @@ def test_learn_at_real_time_pace_pauses_mid_cycle_and_resumes(tmp_path):
             held_rows = app.cycles_seen
             await pilot.pause(0.3)  # held: no tick goes out, no cycle ends
             seen["still"] = (app.link.pacer.ticks == ticks, app.cycles_seen == held_rows)
+            # The live plot shows the cycle under way up to the held tick, not the last finished one.
+            live, under_way = app.query_one(LiveView), app.run_cycles[-1]["cycle"] + 1
+            await until(pilot, lambda: live.cycle == under_way and live.shown_ticks >= 40,
+                        "the held cycle's ticks on the live plot")
+            seen["live"] = (live.shown_ticks, into_cycle())
             seen["held_at"] = app.link.pacer.held_at
             await pilot.press("f6")
             await until(pilot, lambda: app.last_result is not None, "the run to end")
@@ -68,6 +74,10 @@ def test_learn_at_real_time_pace_pauses_mid_cycle_and_resumes(tmp_path):
 
     asyncio.run(main())
     assert seen["still"] == (True, True)
+    shown, held_at = seen["live"]
+    # Every tick of the held cycle whose scan was read is on the plot: all those sent but the
+    # few frames in flight (the stream keeps up to --window, 8, ahead; the hold stops it there).
+    assert 0 <= held_at - shown <= 8
     assert seen["result_shown"]
     result = app.last_result
     assert result["procedure"] == "learn" and result["verdict"] in ("tuned", "converged-above-bounds", "not-converged")

@@ -26,7 +26,8 @@ class Batch:
         events: event messages (``t, kind, message, data``), in order.
         models: model messages, in order.
         samples: the newest cycle's samples so far, ``(command, response)`` rows of codes
-            per axis, or None when no sample arrived since the last take.
+            per axis (each tick as it came, replaced by the logged, validated samples at the
+            cycle's end), or None when no sample arrived since the last take.
         sample_cycle: the cycle those samples belong to.
         status: the newest rig snapshot, or None when none was taken since.
         state: the run state (``"idle"``, ``"running"``, ``"paused"``, ``"stopping"``, …) if it changed.
@@ -57,25 +58,44 @@ class RunFeed:
         self._samples: list[tuple[list[int], list[int]]] = []
         self._sample_cycle: int | None = None
         self._fresh_samples = False
+        self._live_cycle = 0  # the cycle the ticks previewed now belong to
+        self._logged = 0  # the current cycle's samples that came from the log (they replace the preview's)
         self.snapshot = snapshot
         """Reads the rig status on the rig thread (set by the rig link)."""
         self._last_status = 0.0
 
     # --- the rig thread's side ----------------------------------------------------------------
-    def sample(self, message: Mapping[str, Any]) -> None:
-        """Keep a tick of the current cycle (``cycle``, ``command``, ``response``)."""
+    def preview(self, command: list[int], response: list[int]) -> None:
+        """Keep a tick of the cycle under way as it comes (codes per axis), before it is validated."""
         with self._lock:
-            if message["cycle"] != self._sample_cycle:
-                self._samples = []
-                self._sample_cycle = message["cycle"]
-            self._samples.append((message["command"], message["response"]))
+            self._start_cycle(self._live_cycle)
+            self._samples.append((command, response))
             self._fresh_samples = True
         self._maybe_status()
+
+    def sample(self, message: Mapping[str, Any]) -> None:
+        """Keep a logged tick of the current cycle (``cycle``, ``command``, ``response``): the
+        validated sample replaces the tick previewed in its place."""
+        with self._lock:
+            self._start_cycle(message["cycle"])
+            row = (message["command"], message["response"])
+            if self._logged < len(self._samples):
+                self._samples[self._logged] = row
+            else:
+                self._samples.append(row)
+            self._logged += 1
+            self._fresh_samples = True
+        self._maybe_status()
+
+    def _start_cycle(self, cycle: int) -> None:
+        if cycle != self._sample_cycle:
+            self._samples, self._sample_cycle, self._logged = [], cycle, 0
 
     def cycle(self, summary: Mapping[str, Any]) -> None:
         """Queue a cycle summary."""
         with self._lock:
             self._batch.cycles.append(dict(summary))
+            self._live_cycle = int(summary["cycle"]) + 1
         self.status(force=True)
 
     def event(self, message: Mapping[str, Any]) -> None:
@@ -98,6 +118,7 @@ class RunFeed:
         with self._lock:
             self._batch.result = dict(result)
             self._batch.state = "idle"
+            self._live_cycle = 0  # the next run starts at cycle 0
 
     def status(self, force: bool = False, values: Mapping[str, Any] | None = None) -> None:
         """Take a rig snapshot now (``values``, or from `snapshot`), at most every 0.1 s unless forced."""

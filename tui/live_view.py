@@ -40,6 +40,11 @@ class LiveView(Vertical):
         """Engineering units (True) or codes (False)."""
         self._samples: list[tuple[list[int], list[int]]] = []
 
+    @property
+    def shown_ticks(self) -> int:
+        """Ticks of `cycle` on the plots (the cycle under way fills as its ticks come)."""
+        return len(self._samples)
+
     def unit(self, j: int) -> str:
         """The unit the traces of axis ``j`` are drawn in."""
         return (self.axes[j][0].unit or "units") if self.in_units else "codes"

@@ -117,23 +117,31 @@ class Pacer:
 
 
 class PacedInterface:
-    """The driver's interface with each lockstep tick paced by a `Pacer` (everything else passed on).
+    """The driver's interface as the console runs it (everything else passed on): each lockstep
+    tick paced by a `Pacer`, and each tick's DAC row and scan shown as it comes.
 
     Args:
         iface: the `drivers.interface` interface of the open rig.
-        pacer: the pace and hold.
+        pacer: the pace and hold, or None (a realtime run: its node keeps the time).
+        preview: called with each tick's DAC row and its scan as they come, for the live
+            view (the run's validated samples follow at the cycle's end), or None.
     """
 
-    def __init__(self, iface: Any, pacer: Pacer) -> None:
-        self._iface, self._pacer = iface, pacer
+    def __init__(self, iface: Any, pacer: Pacer | None,
+                 preview: Callable[[Sequence[int], Any], None] | None = None) -> None:
+        self._iface, self._pacer, self._preview = iface, pacer, preview
 
     def __getattr__(self, name: str) -> Any:
         return getattr(self._iface, name)
 
     def exchange(self, codes: Sequence[int]) -> Any:
         """One closed-loop tick, when it is due."""
-        self._pacer.tick(self._iface.interval_s, self._iface.tick)
-        return self._iface.exchange(codes)
+        if self._pacer is not None:
+            self._pacer.tick(self._iface.interval_s, self._iface.tick)
+        scan = self._iface.exchange(codes)
+        if self._preview is not None:
+            self._preview(codes, scan)
+        return scan
 
     def stream(self, rows: Any, window: int, abort: Callable[[], bool] | None = None) -> Any:
         """A table's ticks, each frame sent when its tick is due.
@@ -141,13 +149,15 @@ class PacedInterface:
         The driver asks ``abort`` before each frame it sends (and once more when the window
         is drained), so the pace is taken only when a frame went out since the last ask.
         """
-        iface, sent_seen = self._iface, [-1]
+        iface, sent_seen, pacer = self._iface, [-1], self._pacer
 
         def paced_abort() -> bool:
             sent = iface.counters.frames_tx
-            if sent != sent_seen[0]:
+            if pacer is not None and sent != sent_seen[0]:
                 sent_seen[0] = sent
-                self._pacer.tick(iface.interval_s, iface.tick)
+                pacer.tick(iface.interval_s, iface.tick)
             return abort() if abort is not None else False
 
-        return iface.stream(rows, window, abort=paced_abort)
+        preview = self._preview
+        on_scan = None if preview is None else (lambda i, scan: preview(rows[i], scan))
+        return iface.stream(rows, window, abort=paced_abort, on_scan=on_scan)

@@ -19,7 +19,7 @@ import dataclasses
 import queue
 import threading
 import time
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -31,6 +31,7 @@ from bench.sinks import RunRecord
 from bench.start import RunHandle, RunSettings, parse_plant_params, start_run
 from drivers.errors import BenchError
 from drivers.profile import RigProfile
+from drivers.scan import Scan
 from tui.feed import FeedLog, RunFeed
 from tui.pace import PacedInterface, Pacer
 
@@ -206,6 +207,25 @@ class RigLink:
                 self._busy = False
             self.feed.state("closed")
 
+    def _previewer(self, session: RigSession) -> Callable[[Sequence[int], Scan], None]:
+        """Each tick's DAC row and scan → the feed's live samples, per axis (command, feedback codes).
+
+        The axes' channels are looked up at the first tick, once the procedure has set the scan
+        list; without an axis's feedback in it there is no live view (the runner refuses the run).
+        """
+        axes, where = session.profile.axes, []
+
+        def preview(row: Sequence[int], scan: Scan) -> None:
+            if not where:
+                names = [a.name if a else None for a in session.iface.channels]
+                if any(adc.name not in names for _, adc in axes):
+                    return
+                where.append(([dac.index for dac, _ in axes], [names.index(adc.name) for _, adc in axes]))
+            dacs, feedback = where[0]
+            self.feed.preview([int(row[i]) for i in dacs], [int(scan.codes[k]) for k in feedback])
+
+        return preview
+
     def _snapshot(self, read_dacs: bool = False) -> dict[str, Any]:
         """The rig's state, read on the rig thread (``read_dacs`` asks the node: only between runs)."""
         iface = self.session.iface  # type: ignore[union-attr]
@@ -234,8 +254,9 @@ class RigLink:
         try:
             iface.clock.configure(run.interval or self.profile.sample_interval_s, run.mode)
             lockstep = run.mode == "lockstep"
-            # A lockstep rig ticks only when asked: the console paces the asking (tui.pace).
-            paced = PacedInterface(iface, self.pacer) if lockstep else iface
+            # A lockstep rig ticks only when asked: the console paces the asking (tui.pace);
+            # either way each tick goes to the live view as it comes.
+            paced = PacedInterface(iface, self.pacer if lockstep else None, preview=self._previewer(session))
             self.pacer.reset()
             run_session = dataclasses.replace(session, iface=paced, first_scan=iface.clock.start())
             handle = start_run(spec, request.options, run, run_session, on_cycle=self._on_cycle,
