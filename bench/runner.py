@@ -26,7 +26,7 @@ import numpy as np
 from bench.envelope import CommandLimiter
 from bench.fault_placement import CycleFault
 from bench.procedures.base import CycleData, CyclePlan, HasMessages, HasOutput, Procedure
-from bench.session import RigSession, safe_stop
+from bench.session import RigSession, feedback_columns, safe_stop
 from bench.sinks import OutputSink, RunRecord
 from bench.validation import (Spread, ValidationOptions, held_commands, reference_spread, spike_limits,
                              spike_samples, stick_allowance, stick_excess, stuck_valve_axes, valve_stray_rows)
@@ -131,11 +131,7 @@ class Runner:
         self._dac_index = [dac.index for dac, _ in self._axes]
         self._limits = [(dac.min_code, dac.max_code, dac.name) for dac, _ in self._axes]
         self._limiter = CommandLimiter.for_profile(profile, session.iface.interval_s)  # closed-loop range and slew
-        names = [a.name if a else None for a in session.iface.channels]
-        try:
-            self._feedback = [names.index(adc.name) for _, adc in self._axes]
-        except ValueError as exc:
-            raise BadValue("scan list", names, "every axis's feedback channel scanned") from exc
+        self._feedback = feedback_columns(session)
         self._spike_limits = spike_limits(profile, session.iface.interval_s, self.options.validation)
         # The valve test's references: the last two complete cycles found sound (command on
         # the feedback scale, feedback), never the run's first.

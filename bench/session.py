@@ -92,6 +92,19 @@ class EmbeddedNode:
         self._thread.join(timeout=5)
 
 
+def feedback_columns(session: RigSession) -> list[int]:
+    """Index of each axis's feedback channel in a scan's codes (the session's scan list).
+
+    Raises:
+        BadValue: an axis's feedback channel is not scanned.
+    """
+    names = [a.name if a else None for a in session.iface.channels]
+    try:
+        return [names.index(adc.name) for _, adc in session.profile.axes]
+    except ValueError:
+        raise BadValue("scan list", names, "every axis's feedback channel scanned") from None
+
+
 def embedded_url(transport: str) -> str:
     """A private channel for an embedded node: bare ``virtual`` gets a unique channel name."""
     if transport == EMBEDDED:

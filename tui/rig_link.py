@@ -26,10 +26,10 @@ from typing import Any
 from bench.fault_placement import split_faults
 from bench.procedures.spec import ProcedureSpec
 from bench.runner import RunState
-from bench.session import RigSession, open_rig, resolve_profile
+from bench.session import RigSession, feedback_columns, open_rig, resolve_profile
 from bench.sinks import RunRecord
 from bench.start import RunHandle, RunSettings, parse_plant_params, start_run
-from drivers.errors import BenchError
+from drivers.errors import BadValue, BenchError
 from drivers.profile import RigProfile
 from drivers.scan import Scan
 from tui.feed import FeedLog, RunFeed
@@ -213,15 +213,15 @@ class RigLink:
         The axes' channels are looked up at the first tick, once the procedure has set the scan
         list; without an axis's feedback in it there is no live view (the runner refuses the run).
         """
-        axes, where = session.profile.axes, []
+        dacs, where = [dac.index for dac, _ in session.profile.axes], []
 
         def preview(row: Sequence[int], scan: Scan) -> None:
             if not where:
-                names = [a.name if a else None for a in session.iface.channels]
-                if any(adc.name not in names for _, adc in axes):
+                try:
+                    where.append(feedback_columns(session))
+                except BadValue:
                     return
-                where.append(([dac.index for dac, _ in axes], [names.index(adc.name) for _, adc in axes]))
-            dacs, feedback = where[0]
+            feedback = where[0]
             self.feed.preview([int(row[i]) for i in dacs], [int(scan.codes[k]) for k in feedback])
 
         return preview

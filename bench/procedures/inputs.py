@@ -61,12 +61,6 @@ def per_axis(values: list[float], n_axes: int, what: str) -> list[float]:
     return list(values)
 
 
-def feedback_index(rig: RigSession) -> list[int]:
-    """Index of each axis's feedback channel in a scan's codes."""
-    names = [a.name if a else None for a in rig.iface.channels]
-    return [names.index(adc.name) for _, adc in rig.profile.axes]
-
-
 def loop_axis(channel: str | None, rig: RigSession) -> tuple[int, DacChannel, AdcChannel, int]:
     """The ``--channel`` axis (default the rig's first): its index, DAC, feedback ADC and scan column."""
     axes = rig.profile.axes

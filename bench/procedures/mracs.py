@@ -29,8 +29,9 @@ from bench.control.mracs import Mracs, MracsSettings, second_order_plant
 from bench.motion.motion import SampledMotion
 from bench.motion.tuned import invert_discrete, tuned_samples, zoh_second_order
 from bench.procedures.base import CycleData, CyclePlan
-from bench.procedures.inputs import feedback_index, load_sampled_motion, per_axis
+from bench.procedures.inputs import load_sampled_motion, per_axis
 from bench.procedures.spec import Figure, ProcedureSpec, Verdict, numbers, setting
+from bench.session import feedback_columns
 from drivers.errors import BadValue
 from drivers.scan import Scan
 
@@ -273,7 +274,7 @@ def build(options: MracsOptions, run: RunSettings, rig: RigSession) -> MracsRun:
     control = MracsSettings(rig.iface.interval_s, options.a1, options.a2, (options.q[0], options.q[1]),
                             options.sigma, options.f1, options.f2, options.f3, options.f4, options.velocity_filter)
     return MracsRun(sampled, plants, control, MracsRunSettings(options.cycles, options.tuning, options.lead_in),
-                    feedback_index(rig), [(dac.min_code, dac.max_code) for dac, _ in rig.profile.axes])
+                    feedback_columns(rig), [(dac.min_code, dac.max_code) for dac, _ in rig.profile.axes])
 
 
 VERDICTS = (

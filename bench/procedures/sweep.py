@@ -27,8 +27,9 @@ from bench.control.freqresp import (Z95, SinePoint, SineStep, TfFit, fit_transfe
                                     sine_response, sine_wave, stepped_sine)
 from bench.motion import poly_eval, solve_poly
 from bench.procedures.base import Attachment, CycleData, CyclePlan
-from bench.procedures.inputs import feedback_index, per_axis
+from bench.procedures.inputs import per_axis
 from bench.procedures.spec import Figure, ProcedureSpec, Verdict, number, numbers, path, setting, text_value
+from bench.session import feedback_columns
 from drivers.errors import BadValue
 
 if TYPE_CHECKING:
@@ -305,7 +306,8 @@ def build(options: SweepOptions, run: RunSettings, rig: RigSession) -> Sweep:
                              max_gain_error_db=options.max_gain_error)
     safe = [float(rig.profile.safe_codes[dac.index]) for dac, _ in rig.profile.axes]
     hold = per_axis(options.hold, len(names), "--hold") if options.hold else safe
-    start = [float(rig.first_scan.codes[feedback_index(rig)[j]]) for j in range(len(names))]
+    columns = feedback_columns(rig)
+    start = [float(rig.first_scan.codes[columns[j]]) for j in range(len(names))]
     axes = [names.index(a) for a in options.axis] if options.axis else list(range(len(names)))
     return Sweep(names, axes, hold, start, rig.iface.interval_s,
                  [(dac.min_code, dac.max_code) for dac, _ in rig.profile.axes], settings)
