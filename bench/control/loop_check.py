@@ -229,6 +229,16 @@ def off_design(measured: LoopFigures, designed: LoopFigures, tolerance: Toleranc
     return out
 
 
+LIMIT_CYCLE_SHARE_PCT, LIMIT_CYCLE_SWITCHES = 10.0, 5
+"""A limit cycle: late in the reference's levels, the control at a limit in more than 10 % of the
+measured samples, switching sides within a level at least 5 times. Default mill selftune runs,
+seeds 0–2: 0–0.4 % and no switch; the same with the estimator frozen and the valve degraded at
+1.5 s (``--converge-tol 1e-2 --error-floor 1e6 --fault plant-change:kgap=100,valve_wn_hz=15,
+valve_zeta=0.1,tick=300``): 18–34 % and 11–32 switches. The demo's loop driven at ±4 V saturates
+on each step (0 % late), at ±8 V it stays on the limit the reference asks beyond (100 %, no
+switch): neither is a limit cycle."""
+
+
 @dataclass(frozen=True)
 class LimitCycle:
     """How a control signal sat on its limits while the reference held still: the sign of a limit cycle.
@@ -252,7 +262,7 @@ class LimitCycle:
     switches: int
     samples: int
 
-    def holds(self, share_pct: float = 10.0, switches: int = 10) -> bool:
+    def holds(self, share_pct: float = LIMIT_CYCLE_SHARE_PCT, switches: int = LIMIT_CYCLE_SWITCHES) -> bool:
         """A limit cycle: at a limit in more than ``share_pct`` % of the samples, switching at least
         ``switches`` times."""
         return self.share_pct > share_pct and self.switches >= switches
@@ -292,8 +302,8 @@ def limit_cycle(u: np.ndarray, u_min: float, u_max: float, within: float = 0.0,
     at_limit = judged & (side != 0)
     hits, hit_levels = side[at_limit], levels[at_limit]
     switches = int(np.sum((hits[1:] != hits[:-1]) & (hit_levels[1:] == hit_levels[:-1])))
-    return LimitCycle(share_pct=100.0 * hits.size / max(int(judged.sum()), 1), switches=switches,
-                      samples=int(judged.sum()))
+    samples = int(judged.sum())
+    return LimitCycle(share_pct=100.0 * hits.size / max(samples, 1), switches=switches, samples=samples)
 
 
 def oscillation_figures(from_model: np.ndarray, interval_s: float, model_hz: float) -> dict[str, list[float] | float]:

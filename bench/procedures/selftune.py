@@ -36,7 +36,8 @@ import numpy as np
 import scipy.signal
 
 from bench.control import SelfTuner, SelfTunerConfig, Tick, desired_poles, reference_waveform, step_figures
-from bench.control.loop_check import (Tolerance, design_loop, late_in_level, limit_cycle, measure_loop,
+from bench.control.loop_check import (LIMIT_CYCLE_SHARE_PCT, LIMIT_CYCLE_SWITCHES, Tolerance, design_loop,
+                                      late_in_level, limit_cycle, measure_loop,
                                       natural_frequency_and_damping, off_design)
 from bench.control.references import Reference
 from bench.procedures.base import Attachment, CycleData, CyclePlan
@@ -322,7 +323,7 @@ class Selftune:
         cycling = limit_cycle(self.u[judged], cfg.u_min, cfg.u_max, within=0.5 * code, levels=late_in_level(r[judged]))
         check["control_at_limits_pct"] = round(cycling.share_pct, 2)
         check["control_limit_switches"] = cycling.switches
-        if cycling.holds(*_LIMIT_CYCLE):
+        if cycling.holds():
             return "unstable", (f"a limit cycle: the control at its limits in {cycling.share_pct:.1f} % of the "
                                 f"{cycling.samples} samples late in each reference level from "
                                 f"{(start + 1) / self.fs:g} s, switching between them {cycling.switches} times"), check
@@ -540,14 +541,6 @@ def build(options: SelftuneOptions, run: RunSettings, rig: RigSession) -> Selftu
 
 
 _TOLERANCE = Tolerance()
-_LIMIT_CYCLE = (10.0, 5)
-"""A limit cycle: late in the reference's levels, the control at a limit in more than 10 % of the
-measured samples, switching sides within a level at least 5 times. Default mill runs, seeds
-0–2: 0–0.4 % and no switch; the same with the estimator frozen and the valve degraded at 1.5 s
-(``--converge-tol 1e-2 --error-floor 1e6 --fault plant-change:kgap=100,valve_wn_hz=15,valve_zeta=0.1,
-tick=300``): 18–34 % and 11–32 switches. The demo's loop driven at ±4 V saturates on each step
-(0 % late), at ±8 V it stays on the limit the reference asks beyond (100 %, no switch): neither
-is a limit cycle."""
 VERDICTS = (
     Verdict("on-design", True, "the real loop measured from the logged r and y, from the first reference step "
             "--evaluate-after s after switch-on, matches the design (ωn, ζ at the sample rate): overshoot within "
@@ -560,8 +553,8 @@ VERDICTS = (
     Verdict("not-switched-on", False, "the tuner never switched the controller on"),
     Verdict("unstable", False, "a fitted closed-loop pole on or outside the unit circle, or a limit cycle: over "
             "the measured samples in the second half of each reference level (a stable loop has settled off its "
-            f"limits there) the control at its limits in more than {_LIMIT_CYCLE[0]:g} % of them, switching from "
-            f"one limit to the other within a level at least {_LIMIT_CYCLE[1]} times"),
+            f"limits there) the control at its limits in more than {LIMIT_CYCLE_SHARE_PCT:g} % of them, switching "
+            f"from one limit to the other within a level at least {LIMIT_CYCLE_SWITCHES} times"),
 )
 
 SPEC = ProcedureSpec("selftune", "pole-placement self-tuning control of a rig loop", "Groves ch. 4",
