@@ -14,7 +14,7 @@ from bench.procedures.base import Attachment, CycleData, CyclePlan
 from bench.motion import load_motion
 from bench.procedures.inputs import load_sampled_motion, motion_attachment, within_envelope
 from bench.procedures.spec import Figure, ProcedureSpec, Verdict, path, setting
-from bench.procedures.tablefile import read_table_file, table_facts
+from bench.procedures.tablefile import read_saved_table
 from drivers.errors import BadValue
 
 if TYPE_CHECKING:
@@ -189,9 +189,9 @@ def build(settings: PlayOptions, run: RunSettings, rig: RigSession) -> Play:
     if settings.table is not None:
         if run.param:
             raise BadValue("--param", run.param, "no motion parameters with --table (a saved table plays as it is)")
-        table = read_table_file(settings.table, "--table", rig.profile)
+        table, facts = read_saved_table(settings.table, "--table", rig.profile)
         within_envelope(check_table(table, rig.profile, rig.iface.interval_s, f"--table {settings.table}"), run, rig)
-        target = replay_target(table_facts(settings.table.read_text()), table, rig)
+        target = replay_target(facts, table, rig)
         return Play(table, settings.cycles, motion_attachment(settings.table), target)
     motion, sampled = load_sampled_motion(run, rig)
     target = TrackingTarget(sampled.codes, _approach(sampled), motion={"motion": motion.name,

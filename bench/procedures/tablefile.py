@@ -103,7 +103,13 @@ characters and a comma ("-4095,"); the rest is room for spaces and comment lines
 
 
 def read_table_file(path: Path, option: str, profile: RigProfile) -> np.ndarray:
-    """A saved command table read and checked for ``profile``'s rig, before any run starts.
+    """A saved command table read and checked for ``profile``'s rig (`read_saved_table`'s codes)."""
+    return read_saved_table(path, option, profile)[0]
+
+
+def read_saved_table(path: Path, option: str, profile: RigProfile) -> tuple[np.ndarray, dict[str, Any]]:
+    """A saved command table and its header's facts (`table_facts`), read once and checked for
+    ``profile``'s rig, before any run starts.
 
     Refused, each with a `BadValue` naming ``option`` and the file: a file that cannot be
     opened (missing, a directory, no permission); one larger than the longest table this
@@ -133,7 +139,7 @@ def read_table_file(path: Path, option: str, profile: RigProfile) -> np.ndarray:
             row = int(outside[0])
             raise BadValue(f"{where} row {row + 1} column {j + 1} (dac {dac.name})", int(table[row, j]),
                            f"{dac.min_code}..{dac.max_code}, the channel's limits")
-    return table
+    return table, table_facts(text)
 
 
 def table_facts(text: str) -> dict[str, Any]:
