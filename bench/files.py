@@ -6,6 +6,7 @@ import os
 from pathlib import Path
 
 from drivers.errors import BadValue
+from drivers.textfile import read_text
 
 
 MAX_INPUT_BYTES = 16 * 2**20
@@ -25,15 +26,8 @@ def check_input_file(option: str, path: Path) -> None:
         raise BadValue(option, str(path), "a path without a NUL character")
     if not path.is_file():
         raise BadValue(option, str(path), "an existing file" + (", not a folder" if path.is_dir() else ""))
-    size = path.stat().st_size
-    if size > MAX_INPUT_BYTES:
-        raise BadValue(option, str(path), f"a file of at most {MAX_INPUT_BYTES // 2**20} MiB (it has {size} bytes)")
-    try:
-        path.read_bytes().decode("utf-8")
-    except OSError as exc:
-        raise BadValue(option, str(path), f"a readable file ({exc.strerror or exc})") from None
-    except UnicodeDecodeError as exc:
-        raise BadValue(option, str(path), f"UTF-8 text (byte {exc.start} is not)") from None
+    read_text(path, f"{option} {path}", "text file", MAX_INPUT_BYTES,
+              too_big=f"a file of at most {MAX_INPUT_BYTES // 2**20} MiB")
 
 
 def check_output_path(option: str, path: Path) -> None:
