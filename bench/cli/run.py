@@ -74,15 +74,14 @@ class _RigHelp(argparse.Action):
         rig = getattr(namespace, "rig", None) or RunSettings.rig
         try:
             profile = load_profile(rig)
-            self.spec.defaults_on(profile)
+            note = textwrap.fill(f"Defaults shown are those on rig {profile.name!r} (its profile's "
+                                 f"[defaults.{self.spec.name}] table, else the procedure's own): give --rig "
+                                 "NAME before --help for another rig's.", width=79)
+            shown = OneLineErrors(prog=parser.prog, description=f"{parser.description}\n\n{note}",
+                                  epilog=parser.epilog, formatter_class=parser.formatter_class, add_help=False)
+            _add_options(shown, self.spec, profile)  # a bad defaults table is refused here
         except BadValue as exc:
             parser.error(str(exc))
-        note = textwrap.fill(f"Defaults shown are those on rig {profile.name!r} (its profile's "
-                             f"[defaults.{self.spec.name}] table, else the procedure's own): give --rig NAME "
-                             "before --help for another rig's.", width=79)
-        shown = OneLineErrors(prog=parser.prog, description=f"{parser.description}\n\n{note}",
-                              epilog=parser.epilog, formatter_class=parser.formatter_class, add_help=False)
-        _add_options(shown, self.spec, profile)
         shown.print_help()
         parser.exit()
 
