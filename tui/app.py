@@ -34,7 +34,6 @@ from drivers.errors import BadValue, BenchError
 from tui.connect import ConnectScreen
 from tui.convergence import ConvergenceView
 from tui.cycle_table import CycleTable
-from tui.units import ErrorUnits
 from tui.event_log import EventLog
 from tui.feed import Batch
 from tui.live_view import LiveView
@@ -45,6 +44,7 @@ from tui.results import ResultsPanel
 from tui.rig_link import RigLink, RunRequest
 from tui.rig_panel import RigPanel
 from tui.run_controls import RunControls
+from tui.units import ErrorUnits
 
 REFRESH_S = 0.2
 """How often the screen takes what the rig thread produced, s (SPEC §9: at most 10 Hz)."""
