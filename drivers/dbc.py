@@ -37,8 +37,3 @@ def node_database(node: int) -> cantools.database.can.Database:
                                                    fd_baudrate=bus.fd_baudrate) for bus in database.buses]
     database.refresh()
     return database
-
-
-def node_dbc(node: int) -> str:
-    """The DBC text of ``node``."""
-    return node_database(node).as_dbc_string()

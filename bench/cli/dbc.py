@@ -27,17 +27,15 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _dbc(args: argparse.Namespace) -> int:
-    import cantools
-
-    from drivers.dbc import node_dbc
+    from drivers.dbc import node_database
 
     if args.out is not None:
         check_output_path("--out", args.out)
-    text = node_dbc(args.node)
+    db = node_database(args.node)
+    text = db.as_dbc_string()
     if args.out is not None:
         write_atomically(args.out, text)
     if args.json:
-        db = cantools.database.load_string(text, database_format="dbc")
         messages = [{"name": m.name, "frame_id": m.frame_id, "length": m.length,
                      "signals": [s.name for s in m.signals]} for m in db.messages]
         json.dump({"node": args.node, "file": None if args.out is None else str(args.out), "messages": messages},
